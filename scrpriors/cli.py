@@ -1,0 +1,162 @@
+"""The `scrpriors` command: parse options into configs and call the stage functions."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from scrpriors.cli_config import add_config_options, config_overrides
+from scrpriors.data.loader import LAYOUTS, load_scene
+from scrpriors.localize.ransac import RansacConfig
+from scrpriors.mapping.config import PRESETS, MappingConfig
+from scrpriors.mapping.priors import PRIORS
+
+SCENE_HELP = (
+    "a scene folder: an ACE split (rgb/, poses/, calibration/[, depth/]), a 7-Scenes scene "
+    "(TrainSplit.txt, seq-XX/), or frame-XXXXXX.color/.depth/.pose files with camera-intrinsics.txt"
+)
+
+
+def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> None:
+    parser.add_argument("--split", default=default_split, help=f"7-Scenes split, train or test (default: {default_split})")
+    parser.add_argument(
+        "--frames", default="all",
+        help="frame selection: all, every:K[:OFFSET], blocks:N:even|odd, range:START:STOP (default: all)",
+    )
+    parser.add_argument("--layout", default="auto", choices=LAYOUTS, help="folder layout (default: auto-detect)")
+
+
+def _scene(args: argparse.Namespace, folder: Path):
+    return load_scene(folder, split=args.split, frames=args.frames, layout=args.layout)
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="scrpriors",
+        description="Scene coordinate regression (ACE) with reconstruction priors: map a scene "
+        "from posed images, then relocalize query images against the map.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    priors = "; ".join(f"{name}: {spec.description} (weight {spec.default_weight:g})" for name, spec in PRIORS.items() if name != "none")
+    mapping = commands.add_parser(
+        "map",
+        help="train a scene coordinate regression head from posed images",
+        description="Train an ACE head on SCENE's posed images and write it to MAP. "
+        f"Priors: {priors}. An interrupted run resumes from MAP.work/ when started again.",
+    )
+    mapping.add_argument("scene", type=Path, metavar="SCENE", help=SCENE_HELP)
+    mapping.add_argument("map", type=Path, metavar="MAP", help="map file to write")
+    mapping.add_argument(
+        "--preset", choices=sorted(PRESETS), default=None,
+        help="cpu: short schedule for a laptop CPU; paper: ACE's (default: paper with CUDA, else cpu)",
+    )
+    _add_scene_options(mapping, "train")
+    cpu = PRESETS["cpu"]
+    notes = {name: f"paper: {getattr(MappingConfig(), name)}, cpu: {value}" for name, value in cpu.items()}
+    add_config_options(mapping, MappingConfig, skip=("preset",), defaults_note=notes)
+    mapping.set_defaults(run=_run_map)
+
+    localize = commands.add_parser(
+        "localize", help="estimate the poses of query images against a map",
+        description="Relocalize QUERY's images against MAP with RANSAC + PnP and write ACE's pose file "
+        "(name qw qx qy qz tx ty tz r_err_deg t_err_m inliers, world-to-camera).",
+    )
+    localize.add_argument("map", type=Path, metavar="MAP", help="map file written by `scrpriors map`, or an ACE head")
+    localize.add_argument("query", type=Path, metavar="QUERY", help=SCENE_HELP)
+    localize.add_argument("--poses-out", type=Path, required=True, help="pose file to write")
+    localize.add_argument("--encoder", default=None, help="encoder weights (default: the one the map records)")
+    localize.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    _add_scene_options(localize, "test")
+    add_config_options(localize, RansacConfig)
+    localize.set_defaults(run=_run_localize)
+
+    fit = commands.add_parser(
+        "fit-depth-prior", help="fit a Laplace depth prior to the depth maps of scenes",
+        description="Maximum-likelihood Laplace (mu, b) of the valid depths of random frames of the SCENEs.",
+    )
+    fit.add_argument("scenes", type=Path, nargs="+", metavar="SCENE", help=SCENE_HELP)
+    fit.add_argument("--out", type=Path, required=True, help="prior file to write (JSON), for `map --depth-prior`")
+    fit.add_argument("--max-frames", type=int, default=100, help="depth maps sampled in all (default: 100)")
+    fit.add_argument("--seed", type=int, default=0, help="seed of the frame sample (default: 0)")
+    _add_scene_options(fit, "train")
+    fit.set_defaults(run=_run_fit_depth_prior)
+
+    convert = commands.add_parser(
+        "convert", help="write a scene (or a frame selection of it) as an ACE split folder",
+        description="Read SCENE in any supported layout and write it to OUT as an ACE split "
+        "(rgb/, poses/, calibration/, depth/ registered to RGB).",
+    )
+    convert.add_argument("scene", type=Path, metavar="SCENE", help=SCENE_HELP)
+    convert.add_argument("out", type=Path, metavar="OUT", help="new folder to write")
+    _add_scene_options(convert, "train")
+    convert.set_defaults(run=_run_convert)
+    return parser
+
+
+def _run_map(args: argparse.Namespace) -> None:
+    import torch
+
+    from scrpriors.mapping.config import config_from_preset, default_preset
+    from scrpriors.mapping.trainer import map_scene
+
+    preset = args.preset or default_preset(torch.cuda.is_available())
+    config = config_from_preset(preset, **config_overrides(args, MappingConfig))
+    scene = _scene(args, args.scene)
+    print(f"mapping {len(scene)} frames of {args.scene} (preset {preset}, prior {config.prior})")
+    result = map_scene(scene, args.map, config)
+    print(
+        f"map written to {result.map_path}: {result.iterations} iterations, "
+        f"buffer {result.buffer_seconds:.0f} s, training {result.training_seconds:.0f} s"
+    )
+
+
+def _run_localize(args: argparse.Namespace) -> None:
+    from scrpriors.localize.localizer import LocalizeConfig, localize_scene
+
+    ransac = replace(RansacConfig(), **config_overrides(args, RansacConfig))
+    config = LocalizeConfig(encoder=args.encoder, device=args.device, ransac=ransac)
+    scene = _scene(args, args.query)
+    result = localize_scene(args.map, scene, config, args.poses_out)
+    print(f"{len(result.queries)} poses written to {args.poses_out} ({result.ms_per_frame:.0f} ms per image)")
+    for line in result.summary.lines() if result.summary else ["no ground-truth poses: accuracy not computed"]:
+        print(line)
+
+
+def _run_fit_depth_prior(args: argparse.Namespace) -> None:
+    from scrpriors.priors.depth_prior import fit_depth_prior, save_depth_prior
+
+    prior = fit_depth_prior([_scene(args, folder) for folder in args.scenes], args.max_frames, args.seed)
+    save_depth_prior(args.out, prior)
+    print(f"Laplace depth prior mu = {prior.mu:.3f} m, b = {prior.b:.3f} m written to {args.out}")
+
+
+def _run_convert(args: argparse.Namespace) -> None:
+    from scrpriors.data.ace_format import write_ace_split
+
+    scene = _scene(args, args.scene)
+    write_ace_split(scene, args.out)
+    print(f"{len(scene)} frames written to {args.out}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        args.run(args)
+    except (FileNotFoundError, FileExistsError, ValueError, RuntimeError) as error:
+        print(f"scrpriors: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("scrpriors: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""The ACE / DSAC* split folder: rgb/, poses/, calibration/ and optional depth/.
+
+Files are paired by sorted file name. poses/*.txt hold 4x4 camera-to-world matrices,
+calibration/*.txt one focal length (principal point at the image centre) or a 3x3 K,
+depth/*.png 16-bit depth in millimetres registered to the RGB image (0 = invalid).
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from scrpriors.data.images import IMAGE_SUFFIXES, image_size, write_depth_mm
+from scrpriors.data.poses_io import read_cam_to_world, read_matrix, write_cam_to_world
+from scrpriors.data.scene import DatasetError, DepthSource, Frame, Scene
+from scrpriors.geometry import Intrinsics
+
+
+def is_ace_split(folder: Path) -> bool:
+    return (folder / "rgb").is_dir() and (folder / "calibration").is_dir()
+
+
+def _sorted_files(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in suffixes)
+
+
+def read_calibration(path: Path, width: int, height: int) -> Intrinsics:
+    values = read_matrix(path)
+    if values.size == 1:
+        return Intrinsics.from_focal(float(values[0]), width, height)
+    if values.size == 9:
+        k = values.reshape(3, 3)
+        return Intrinsics(*map(float, k[[0, 1, 0, 1], [0, 1, 2, 2]]), width, height)
+    raise DatasetError(f"{path}: expected one focal length or a 3x3 K, found {values.size} numbers")
+
+
+def read_ace_split(folder: Path) -> Scene:
+    """Read an ACE split folder; poses/ may be absent for queries without ground truth."""
+    folder = Path(folder)
+    images = _sorted_files(folder / "rgb", IMAGE_SUFFIXES)
+    if not images:
+        raise DatasetError(f"{folder / 'rgb'}: no images found (expected .png or .jpg files)")
+    calibrations = _sorted_files(folder / "calibration", (".txt",))
+    poses = _sorted_files(folder / "poses", (".txt",)) if (folder / "poses").is_dir() else []
+    depths = _sorted_files(folder / "depth", (".png",)) if (folder / "depth").is_dir() else []
+    for name, files in (("calibration", calibrations), ("poses", poses), ("depth", depths)):
+        if files and len(files) != len(images):
+            raise DatasetError(
+                f"{folder / name}: {len(files)} files but {len(images)} images in rgb/; "
+                "files are paired by sorted name, so the counts must match"
+            )
+    if not calibrations:
+        raise DatasetError(f"{folder / 'calibration'}: no calibration files found")
+    frames = []
+    for i, image_path in enumerate(images):
+        width, height = image_size(image_path)
+        frames.append(
+            Frame(
+                name=image_path.name,
+                image_path=image_path,
+                intrinsics=read_calibration(calibrations[i], width, height),
+                cam_to_world=read_cam_to_world(poses[i]) if poses else None,
+                depth=DepthSource(depths[i]) if depths else None,
+            )
+        )
+    return Scene(folder, tuple(frames))
+
+
+def _calibration_text(intrinsics: Intrinsics) -> str:
+    centred = (intrinsics.cx, intrinsics.cy) == (intrinsics.width / 2, intrinsics.height / 2)
+    if intrinsics.fx == intrinsics.fy and centred:
+        return f"{intrinsics.fx:.10g}\n"
+    return "\n".join(" ".join(f"{v:.10g}" for v in row) for row in intrinsics.matrix) + "\n"
+
+
+def write_ace_split(scene: Scene, folder: Path) -> Path:
+    """Write `scene` as an ACE split folder, atomically: nothing appears until complete.
+
+    File stems are the frame index so that sorted order equals scene order; depth is
+    written registered to the RGB image.
+    """
+    folder = Path(folder)
+    if folder.exists():
+        raise FileExistsError(f"{folder}: already exists; choose a new output folder")
+    if not scene.has_poses:
+        raise DatasetError(f"{scene.root}: every frame needs a pose to be written as an ACE split")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        for sub in ("rgb", "poses", "calibration") + (("depth",) if scene.has_depth else ()):
+            (staging / sub).mkdir()
+        digits = max(6, len(str(len(scene))))
+        for i, frame in enumerate(scene.frames):
+            stem = f"{i:0{digits}d}-{Path(frame.name.replace('/', '-')).stem}"
+            shutil.copyfile(frame.image_path, staging / "rgb" / f"{stem}{frame.image_path.suffix}")
+            write_cam_to_world(staging / "poses" / f"{stem}.txt", frame.cam_to_world)
+            (staging / "calibration" / f"{stem}.txt").write_text(_calibration_text(frame.intrinsics))
+            if scene.has_depth:
+                write_depth_mm(staging / "depth" / f"{stem}.png", frame.load_depth_m())
+        os.replace(staging, folder)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return folder

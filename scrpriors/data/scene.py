@@ -1,0 +1,82 @@
+"""The Scene and Frame types every reader produces and every stage consumes."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from scrpriors.data.images import read_depth_mm, read_rgb
+from scrpriors.geometry import Intrinsics
+
+
+class DatasetError(ValueError):
+    """A dataset folder or file that cannot be read as asked; the message names it."""
+
+
+@dataclass(frozen=True)
+class DepthRegistration:
+    """How to map a depth image taken by another sensor onto the RGB image."""
+
+    depth_intrinsics: Intrinsics
+    depth_to_rgb: np.ndarray = field(repr=False)
+    """4x4 transform of points from the depth camera frame to the RGB camera frame."""
+
+
+@dataclass(frozen=True)
+class DepthSource:
+    """A 16-bit depth PNG in millimetres; 0 and 65535 mark invalid pixels."""
+
+    path: Path
+    registration: DepthRegistration | None = None
+    """None when the depth is already registered to the RGB image."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One posed image of a scene."""
+
+    name: str
+    """Name written to pose files, unique within a scene."""
+    image_path: Path
+    intrinsics: Intrinsics
+    cam_to_world: np.ndarray | None = field(default=None, repr=False)
+    """4x4 camera-to-world pose (OpenCV axes, metres); None when unknown."""
+    depth: DepthSource | None = None
+
+    def load_rgb(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB image."""
+        return read_rgb(self.image_path)
+
+    def load_depth_m(self) -> np.ndarray:
+        """(H, W) float32 depth in metres registered to the RGB image; 0 where invalid."""
+        if self.depth is None:
+            raise DatasetError(f"{self.name}: this frame has no depth map")
+        depth_m = read_depth_mm(self.depth.path).astype(np.float32) / 1000.0
+        if self.depth.registration is None:
+            return depth_m
+        from scrpriors.data.registration import register_depth
+
+        return register_depth(depth_m, self.depth.registration, self.intrinsics)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """An ordered list of frames read from one folder."""
+
+    root: Path
+    frames: tuple[Frame, ...]
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    @property
+    def has_poses(self) -> bool:
+        return all(frame.cam_to_world is not None for frame in self.frames)
+
+    @property
+    def has_depth(self) -> bool:
+        return all(frame.depth is not None for frame in self.frames)
+
+    def subset(self, indices: list[int]) -> "Scene":
+        return Scene(self.root, tuple(self.frames[i] for i in indices))

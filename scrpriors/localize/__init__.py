@@ -1,0 +1,1 @@
+"""Relocalization: camera poses of query images from predicted scene coordinates."""

@@ -1,0 +1,113 @@
+"""`localize`: poses of query images against a map, with their errors when known."""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from scrpriors.data.scene import Frame, Scene
+from scrpriors.eval.metrics import AccuracySummary, summarise
+from scrpriors.geometry import Intrinsics, pose_errors
+from scrpriors.localize.pose_file import pose_line, write_pose_file
+from scrpriors.localize.ransac import RansacConfig, estimate_pose
+from scrpriors.mapfile import SceneMap, load_map
+from scrpriors.nets.encoder import Encoder, load_encoder
+from scrpriors.nets.image_input import crop_to_stride, feature_pixels, normalise, resize_to_short_side, to_gray
+from scrpriors.runtime import inference_context, resolve_device
+from scrpriors.settings import setting
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    """How `localize` estimates query poses."""
+
+    encoder: str | None = setting(None, "encoder weights; default: the one the map records")
+    device: str = setting("auto", "'cpu', 'cuda', or 'auto' (CUDA when present)")
+    ransac: RansacConfig = field(default_factory=RansacConfig)
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    name: str
+    cam_to_world: np.ndarray
+    inliers: int
+    rotation_error_deg: float
+    """nan without ground truth."""
+    translation_error_m: float
+    seconds: float
+
+
+@dataclass
+class LocalizationResult:
+    queries: list[QueryResult]
+    summary: AccuracySummary | None
+    """None when the queries have no ground-truth poses."""
+
+    @property
+    def ms_per_frame(self) -> float:
+        return 1000.0 * float(np.mean([q.seconds for q in self.queries]))
+
+
+def _encoder_for(scene_map: SceneMap, override: str | None) -> Encoder:
+    if override is None and scene_map.encoder is None:
+        raise ValueError("this map is a bare ACE head that records no encoder; pass --encoder FILE")
+    encoder, identity = load_encoder(override or scene_map.encoder.source)
+    if scene_map.encoder is not None and identity.sha256 != scene_map.encoder.sha256:
+        raise ValueError(
+            f"encoder {identity.source} is not the one this map was trained with "
+            f"({scene_map.encoder.source}); pass that encoder's file with --encoder"
+        )
+    return encoder
+
+
+def predict_scene_coordinates(
+    frame: Frame, encoder: Encoder, scene_map: SceneMap, device: torch.device
+) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
+    """(N, 2) pixels, (N, 3) world coordinates and the intrinsics of the resized image."""
+    gray, intrinsics = resize_to_short_side(to_gray(frame.load_rgb()), frame.intrinsics, scene_map.short_side)
+    gray = crop_to_stride(gray)
+    intrinsics = intrinsics.with_size(gray.shape[1], gray.shape[0])
+    with inference_context(device):
+        features = encoder(normalise(gray).to(device, memory_format=torch.channels_last))
+        coords_b3hw = scene_map.head.predict_map(features)
+    coords_n3 = coords_b3hw[0].float().reshape(3, -1).T.cpu().numpy()
+    return feature_pixels(*gray.shape), coords_n3, intrinsics
+
+
+def localize_scene(
+    map_path: Path, scene: Scene, config: LocalizeConfig, poses_out: Path | None = None
+) -> LocalizationResult:
+    """Estimate every query's pose; write ACE's pose file to `poses_out` if given."""
+    device = resolve_device(config.device)
+    scene_map = load_map(map_path)
+    scene_map.head.to(device).eval()
+    encoder = _encoder_for(scene_map, config.encoder).to(device, memory_format=torch.channels_last)
+    results = []
+    for frame in tqdm(scene.frames, desc="localize", unit="img", leave=False, disable=None):
+        start = time.perf_counter()
+        pixels_n2, coords_n3, intrinsics = predict_scene_coordinates(frame, encoder, scene_map, device)
+        estimate = estimate_pose(pixels_n2, coords_n3, intrinsics, config.ransac)
+        seconds = time.perf_counter() - start
+        errors = (float("nan"), float("nan"))
+        if frame.cam_to_world is not None:
+            errors = pose_errors(estimate.cam_to_world, frame.cam_to_world)
+        results.append(QueryResult(frame.name, estimate.cam_to_world, estimate.inliers, *errors, seconds))
+    summary = None
+    if scene.has_poses:
+        summary = summarise(
+            np.array([q.rotation_error_deg for q in results]), np.array([q.translation_error_m for q in results])
+        )
+    if poses_out is not None:
+        lines = [
+            pose_line(q.name, q.cam_to_world, q.rotation_error_deg, q.translation_error_m, q.inliers)
+            for q in results
+        ]
+        write_pose_file(poses_out, lines)
+    return LocalizationResult(results, summary)

@@ -1,0 +1,41 @@
+"""ACE's pose file: one line per query with the world-to-camera pose and its errors."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from scrpriors.atomic import write_text_atomically
+from scrpriors.geometry import invert_pose, quaternion_to_rotation, rotation_to_quaternion
+
+
+def pose_line(name: str, cam_to_world: np.ndarray, rotation_error_deg: float, translation_error_m: float,
+              inliers: int) -> str:
+    """`name qw qx qy qz tx ty tz r_err t_err inliers`, pose world-to-camera; errors may be nan."""
+    world_to_cam = invert_pose(cam_to_world)
+    qw, qx, qy, qz = rotation_to_quaternion(world_to_cam[:3, :3])
+    tx, ty, tz = world_to_cam[:3, 3]
+    return (
+        f"{name} {qw:.8f} {qx:.8f} {qy:.8f} {qz:.8f} {tx:.6f} {ty:.6f} {tz:.6f} "
+        f"{rotation_error_deg:.4f} {translation_error_m:.6f} {inliers}"
+    )
+
+
+def write_pose_file(path: Path, lines: list[str]) -> Path:
+    return write_text_atomically(path, "".join(line + "\n" for line in lines))
+
+
+def read_pose_file(path: Path) -> dict[str, tuple[np.ndarray, int]]:
+    """name -> (camera-to-world 4x4, inlier count)."""
+    poses = {}
+    for number, line in enumerate(Path(path).read_text().splitlines(), 1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) != 11:
+            raise ValueError(f"{path}:{number}: expected 11 fields (name, 7 pose values, 2 errors, inliers)")
+        world_to_cam = np.eye(4)
+        world_to_cam[:3, :3] = quaternion_to_rotation(np.array(parts[1:5], dtype=float))
+        world_to_cam[:3, 3] = np.array(parts[5:8], dtype=float)
+        poses[parts[0]] = (invert_pose(world_to_cam), int(parts[10]))
+    return poses

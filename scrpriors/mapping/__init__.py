@@ -1,0 +1,1 @@
+"""Training a scene-specific regression head from posed images (ACE), with priors."""

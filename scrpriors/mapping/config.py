@@ -1,0 +1,60 @@
+"""Mapping settings: one dataclass holds every default; presets override a few."""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+from scrpriors.settings import setting
+
+DEFAULT_ENCODER = "random"
+"""Until scrpriors ships trained encoder weights, maps use a seeded random encoder."""
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """How `map` trains a scene coordinate regression head. Defaults are ACE's."""
+
+    encoder: str = setting(DEFAULT_ENCODER, "encoder weights file, or 'random[:SEED]'")
+    prior: str = setting("none", "reconstruction prior (see `scrpriors map --help`)")
+    prior_weight: float | None = setting(None, "weight of the prior term; default: the paper's for that prior")
+    loss_structure: str = setting("auto", "'ace', 'probabilistic', or 'auto' (the paper's choice for the prior)")
+    depth_prior: str | None = setting(None, "Laplace depth prior file from fit-depth-prior; overrides --laplace-mu/-b")
+    laplace_mu: float = setting(1.73, "location of the Laplace depth prior, metres")
+    laplace_b: float = setting(0.6, "scale of the Laplace depth prior, metres")
+    buffer_size: int = setting(8_000_000, "encoder features in the training buffer")
+    samples_per_image: int = setting(1024, "features drawn from each augmented image")
+    batch_size: int = setting(5120, "features per training iteration")
+    iterations: int = setting(25_000, "training iterations")
+    max_lr: float = setting(0.005, "peak learning rate of the one-cycle schedule")
+    aug_scale_min: float = setting(2 / 3, "smallest random image rescaling")
+    aug_scale_max: float = setting(3 / 2, "largest random image rescaling")
+    aug_rotation_deg: float = setting(15.0, "largest random in-plane rotation, degrees")
+    aug_brightness: float = setting(0.1, "brightness jitter (factor in 1 +- this)")
+    aug_contrast: float = setting(0.1, "contrast jitter (factor in 1 +- this)")
+    num_head_blocks: int = setting(1, "extra residual blocks in the head")
+    seed: int = setting(0, "seed of every random choice: same seed, same map")
+    device: str = setting("auto", "'cpu', 'cuda', or 'auto' (CUDA when present)")
+    checkpoint_seconds: float = setting(60.0, "seconds between resumable checkpoints")
+    preset: str = setting("paper", "the preset these settings started from")
+
+
+PRESETS: dict[str, dict] = {
+    "paper": {},
+    "cpu": {"buffer_size": 1_000_000, "iterations": 5_000},
+}
+"""Overrides of MappingConfig's defaults; 'cpu' maps ~500 frames in < 15 min on 2 cores."""
+
+
+def default_preset(cuda_available: bool) -> str:
+    return "paper" if cuda_available else "cpu"
+
+
+def config_from_preset(preset: str, **overrides) -> MappingConfig:
+    """The preset's settings with `overrides` (None values are ignored) on top."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    known = {f.name for f in fields(MappingConfig)}
+    unknown = set(overrides) - known
+    if unknown:
+        raise ValueError(f"unknown mapping settings: {', '.join(sorted(unknown))}")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return replace(MappingConfig(), **{**PRESETS[preset], **given, "preset": preset})

@@ -1,0 +1,206 @@
+"""`map`: train a regression head on a scene's posed images, resumably."""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from scrpriors.atomic import write_atomically
+from scrpriors.data.scene import DatasetError, Scene
+from scrpriors.mapfile import save_map
+from scrpriors.mapping.batch import make_batch
+from scrpriors.mapping.buffer import TrainingBuffer, build_buffer
+from scrpriors.mapping.config import MappingConfig
+from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
+from scrpriors.mapping.priors import PRIORS, Prior, build_prior
+from scrpriors.nets.encoder import load_encoder
+from scrpriors.nets.head import Head
+from scrpriors.priors.depth_prior import load_depth_prior
+from scrpriors.runtime import autocast, resolve_device
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class MappingResult:
+    map_path: Path
+    iterations: int
+    buffer_seconds: float
+    """Time spent building the buffer in this run (0 when resumed from a saved one)."""
+    training_seconds: float
+    final_loss: float
+    encoder: str
+    resumed_from: int
+    """Iteration this run resumed from (0 for a fresh start)."""
+
+
+def _prior_and_structure(config: MappingConfig) -> tuple[Prior | None, str]:
+    mu, b = config.laplace_mu, config.laplace_b
+    if config.depth_prior is not None:
+        fitted = load_depth_prior(Path(config.depth_prior))
+        mu, b = fitted.mu, fitted.b
+    prior = build_prior(config.prior, config.prior_weight, mu, b)
+    structure = config.loss_structure
+    if structure == "auto":
+        structure = PRIORS[config.prior].default_structure
+    if structure not in LOSS_STRUCTURES:
+        raise ValueError(f"unknown loss structure {structure!r}; choose auto, {', '.join(LOSS_STRUCTURES)}")
+    return prior, structure
+
+
+def _fingerprint(scene: Scene, config: MappingConfig) -> str:
+    settings = {k: v for k, v in asdict(config).items() if k not in ("checkpoint_seconds", "device")}
+    payload = json.dumps({"config": settings, "frames": [f.name for f in scene.frames]}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def _check_scene(scene: Scene, prior: Prior | None) -> None:
+    if not scene.has_poses:
+        missing = next(f.name for f in scene.frames if f.cam_to_world is None)
+        raise DatasetError(f"{scene.root}: mapping needs a pose for every frame; {missing} has none")
+    if prior is not None and prior.needs_depth and not scene.has_depth:
+        missing = next(f.name for f in scene.frames if f.depth is None)
+        raise DatasetError(
+            f"{scene.root}: this prior needs depth maps, but {missing} has none; "
+            "use an RGB-only prior (laplace-nll, laplace-wd) or add depth/"
+        )
+
+
+class _Checkpoints:
+    """The work folder beside the map: the buffer once, the training state periodically."""
+
+    def __init__(self, map_path: Path, fingerprint: str) -> None:
+        self.folder = map_path.with_name(map_path.name + ".work")
+        self.fingerprint = fingerprint
+        stamp = self.folder / "fingerprint.txt"
+        if self.folder.exists() and (not stamp.is_file() or stamp.read_text() != fingerprint):
+            logger.warning("%s: left by a run with other settings; starting afresh", self.folder)
+            shutil.rmtree(self.folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(fingerprint)
+
+    @property
+    def buffer_path(self) -> Path:
+        return self.folder / "buffer.pt"
+
+    @property
+    def state_path(self) -> Path:
+        return self.folder / "state.pt"
+
+    def save_state(self, state: dict) -> None:
+        write_atomically(self.state_path, lambda tmp: torch.save(state, tmp))
+
+    def load_state(self) -> dict | None:
+        if not self.state_path.is_file():
+            return None
+        return torch.load(self.state_path, map_location="cpu", weights_only=False)
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingResult:
+    """Train a head on `scene` and write it to `map_path`; resume if a run was interrupted."""
+    map_path = Path(map_path)
+    prior, structure = _prior_and_structure(config)
+    _check_scene(scene, prior)
+    device = resolve_device(config.device)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    checkpoints = _Checkpoints(map_path, _fingerprint(scene, config))
+
+    encoder, encoder_identity = load_encoder(config.encoder)
+    encoder = encoder.to(device, memory_format=torch.channels_last)
+    use_depth = prior is not None and prior.needs_depth
+    start = time.perf_counter()
+    if checkpoints.buffer_path.is_file():
+        buffer = TrainingBuffer.load(checkpoints.buffer_path)
+        buffer_seconds = 0.0
+        logger.info("resuming with the saved buffer in %s", checkpoints.folder)
+    else:
+        buffer = build_buffer(scene, encoder, config, use_depth, device, rng)
+        write_atomically(checkpoints.buffer_path, buffer.save)
+        buffer_seconds = time.perf_counter() - start
+    del encoder
+    buffer = buffer.to(device)
+
+    centres = np.stack([frame.cam_to_world[:3, 3] for frame in scene.frames])
+    head = Head(torch.from_numpy(centres.mean(0)).float(), config.num_head_blocks).to(device)
+    optimizer = torch.optim.AdamW(head.parameters(), lr=config.max_lr / 25)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.max_lr, total_steps=config.iterations)
+    scaler = torch.amp.GradScaler(enabled=device.type == "cuda")
+    iteration = 0
+    state = checkpoints.load_state()
+    if state is not None:
+        head.load_state_dict(state["head"])
+        optimizer.load_state_dict(state["optimizer"])
+        schedule.load_state_dict(state["schedule"])
+        scaler.load_state_dict(state["scaler"])
+        iteration = state["iteration"]
+        logger.info("resuming mapping at iteration %d of %d", iteration, config.iterations)
+    resumed_from = iteration
+
+    batches_per_epoch = max(len(buffer) // config.batch_size, 1)
+    permutation, permutation_epoch = None, -1
+    last_checkpoint = time.perf_counter()
+    loss_value = float("nan")
+    train_start = time.perf_counter()
+    progress = tqdm(total=config.iterations, initial=iteration, desc="mapping", unit="it", leave=False, disable=None)
+    while iteration < config.iterations:
+        epoch, position = divmod(iteration, batches_per_epoch)
+        if epoch != permutation_epoch:
+            generator = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
+            permutation = torch.randperm(len(buffer), generator=generator).to(device)
+            permutation_epoch = epoch
+        index = permutation[position * config.batch_size : (position + 1) * config.batch_size]
+        view = buffer.view_n[index]
+        with autocast(device):
+            coords_world_b3 = head(buffer.features_nc[index].float())
+        batch = make_batch(
+            coords_world_b3.float(),
+            buffer.world_to_cam_m34[view],
+            buffer.cam_to_world_m34[view],
+            buffer.calibration_m33[view],
+            buffer.pixels_n2[index],
+            None if buffer.measured_depth_n is None else buffer.measured_depth_n[index],
+            iteration,
+            config.iterations,
+        )
+        loss = mapping_loss(batch, structure, prior)
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
+        schedule.step()
+        iteration += 1
+        progress.update(1)
+        if iteration % 100 == 0:
+            loss_value = float(loss.detach())
+            progress.set_postfix(loss=f"{loss_value:.2f}")
+        if time.perf_counter() - last_checkpoint > config.checkpoint_seconds:
+            checkpoints.save_state(
+                {
+                    "head": head.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "schedule": schedule.state_dict(),
+                    "scaler": scaler.state_dict(),
+                    "iteration": iteration,
+                }
+            )
+            last_checkpoint = time.perf_counter()
+    progress.close()
+    training_seconds = time.perf_counter() - train_start
+    save_map(map_path, head.cpu(), encoder_identity, asdict(config))
+    checkpoints.remove()
+    logger.info("map written to %s (%d iterations, %.0f s training)", map_path, iteration, training_seconds)
+    return MappingResult(
+        map_path, iteration, buffer_seconds, training_seconds, loss_value, encoder_identity.source, resumed_from
+    )

@@ -1,0 +1,1 @@
+"""Neural networks: the ACE encoder and the scene coordinate regression head."""

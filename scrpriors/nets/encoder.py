@@ -1,0 +1,103 @@
+"""The ACE encoder: grayscale image -> 512-channel features at output stride 8.
+
+Parameter names and shapes equal those of ACE's `ace_encoder_pretrained.pt`, so that file
+loads unchanged.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+logger = logging.getLogger(__name__)
+
+OUTPUT_STRIDE = 8
+FEATURE_DIM = 512
+IMAGE_MEAN = 0.4
+IMAGE_STD = 0.25
+"""Grayscale in [0, 1] is normalised as (x - IMAGE_MEAN) / IMAGE_STD, as ACE does."""
+
+
+class Encoder(nn.Module):
+    """Fully convolutional feature extractor; feature (i, j) sees pixel (8j + 4, 8i + 4)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(1, 32, 3, 1, 1)
+        self.conv2 = nn.Conv2d(32, 64, 3, 2, 1)
+        self.conv3 = nn.Conv2d(64, 128, 3, 2, 1)
+        self.conv4 = nn.Conv2d(128, 256, 3, 2, 1)
+        self.res1_conv1 = nn.Conv2d(256, 256, 3, 1, 1)
+        self.res1_conv2 = nn.Conv2d(256, 256, 1, 1, 0)
+        self.res1_conv3 = nn.Conv2d(256, 256, 3, 1, 1)
+        self.res2_conv1 = nn.Conv2d(256, 512, 3, 1, 1)
+        self.res2_conv2 = nn.Conv2d(512, 512, 1, 1, 0)
+        self.res2_conv3 = nn.Conv2d(512, 512, 3, 1, 1)
+        self.res2_skip = nn.Conv2d(256, 512, 1, 1, 0)
+
+    def forward(self, image_b1hw: torch.Tensor) -> torch.Tensor:
+        """(B, 1, H, W) normalised grayscale -> (B, 512, H/8, W/8) features."""
+        x = F.relu(self.conv1(image_b1hw))
+        x = F.relu(self.conv2(x))
+        x = F.relu(self.conv3(x))
+        res = F.relu(self.conv4(x))
+        x = F.relu(self.res1_conv1(res))
+        x = F.relu(self.res1_conv2(x))
+        x = F.relu(self.res1_conv3(x))
+        res = res + x
+        x = F.relu(self.res2_conv1(res))
+        x = F.relu(self.res2_conv2(x))
+        x = F.relu(self.res2_conv3(x))
+        return self.res2_skip(res) + x
+
+
+@dataclass(frozen=True)
+class EncoderIdentity:
+    """What a map records about the encoder its head was trained on."""
+
+    source: str
+    """'random:SEED' or the file name the weights were read from."""
+    sha256: str
+    """Digest of the weights (fp16), to refuse a map paired with the wrong encoder."""
+
+
+def weights_digest(encoder: Encoder) -> str:
+    digest = hashlib.sha256()
+    for name, tensor in sorted(encoder.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().half().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def load_encoder(source: str | Path) -> tuple[Encoder, EncoderIdentity]:
+    """An encoder from a state-dict file, or 'random[:SEED]' for a seeded random init."""
+    source = str(source)
+    if source.startswith("random"):
+        seed = int(source.partition(":")[2] or 0)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            encoder = Encoder()
+        source = f"random:{seed}"
+        logger.warning("using a randomly initialised encoder (%s): accuracy will be poor", source)
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{path}: encoder weights not found; pass --encoder with the path to a state "
+                "dict such as ace_encoder_pretrained.pt, or 'random' for an untrained encoder"
+            )
+        encoder = Encoder()
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = state.get("encoder", state) if isinstance(state, dict) else state
+        try:
+            encoder.load_state_dict({k: v.float() for k, v in state.items()})
+        except RuntimeError as error:
+            raise ValueError(f"{path}: not an ACE encoder state dict ({error})") from error
+        source = path.name
+    encoder.eval()
+    return encoder, EncoderIdentity(source, weights_digest(encoder))

@@ -1,0 +1,109 @@
+"""ACE's scene coordinate regression head.
+
+Parameters keep the official names and 1x1-convolution shapes (out, in, 1, 1), so heads
+saved by ACE load unchanged, but the head runs on flat (N, C) features with `F.linear`,
+which is several times faster than 1x1 convolutions on the CPU.
+"""
+from __future__ import annotations
+
+import math
+import re
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+HEAD_WIDTH = 512
+MAX_SCALE = 4.0
+MIN_SCALE = 0.01
+
+
+class PointwiseLinear(nn.Module):
+    """A 1x1 convolution's parameters applied as a linear layer to (N, C) rows."""
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        conv = nn.Conv2d(in_channels, out_channels, 1)
+        self.weight = nn.Parameter(conv.weight.detach())
+        self.bias = nn.Parameter(conv.bias.detach())
+
+    def forward(self, x_nc: torch.Tensor) -> torch.Tensor:
+        return F.linear(x_nc, self.weight.flatten(1), self.bias)
+
+
+class Head(nn.Module):
+    """Features (N, 512) -> scene coordinates (N, 3) in metres, world frame."""
+
+    def __init__(
+        self,
+        mean_xyz: torch.Tensor,
+        num_head_blocks: int = 1,
+        homogeneous: bool = True,
+        in_channels: int = 512,
+    ) -> None:
+        super().__init__()
+        self.num_head_blocks = num_head_blocks
+        self.homogeneous = homogeneous
+        self.head_skip = (
+            nn.Identity() if in_channels == HEAD_WIDTH else PointwiseLinear(in_channels, HEAD_WIDTH)
+        )
+        self.res3_conv1 = PointwiseLinear(in_channels, HEAD_WIDTH)
+        self.res3_conv2 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
+        self.res3_conv3 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
+        for block in range(num_head_blocks):
+            for layer in range(3):
+                self.add_module(f"{block}c{layer}", PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH))
+        self.fc1 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
+        self.fc2 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
+        self.fc3 = PointwiseLinear(HEAD_WIDTH, 4 if homogeneous else 3)
+        if homogeneous:
+            # ACE's buffer names are inverted w.r.t. their use: max_inv_scale = 1 / max_scale
+            # is the smallest homogeneous coordinate, min_inv_scale = 1 / min_scale the largest.
+            self.register_buffer("max_scale", torch.tensor([MAX_SCALE]))
+            self.register_buffer("min_scale", torch.tensor([MIN_SCALE]))
+            self.register_buffer("max_inv_scale", 1.0 / self.max_scale)
+            self.register_buffer("h_beta", math.log(2) / (1.0 - self.max_inv_scale))
+            self.register_buffer("min_inv_scale", 1.0 / self.min_scale)
+        self.register_buffer("mean", mean_xyz.detach().float().clone().view(1, 3, 1, 1))
+
+    def _block(self, block: int, layer: int) -> PointwiseLinear:
+        return getattr(self, f"{block}c{layer}")
+
+    def forward(self, features_nc: torch.Tensor) -> torch.Tensor:
+        x = F.relu(self.res3_conv1(features_nc))
+        x = F.relu(self.res3_conv2(x))
+        x = F.relu(self.res3_conv3(x))
+        res = self.head_skip(features_nc) + x
+        for block in range(self.num_head_blocks):
+            x = F.relu(self._block(block, 0)(res))
+            x = F.relu(self._block(block, 1)(x))
+            x = F.relu(self._block(block, 2)(x))
+            res = res + x
+        x = F.relu(self.fc1(res))
+        x = F.relu(self.fc2(x))
+        # The last layer stays in fp32 under bf16 autocast: coordinates need its precision.
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            out = self.fc3(x.float())
+            if self.homogeneous:
+                h = F.softplus(out[:, 3:], beta=float(self.h_beta)) + self.max_inv_scale
+                h = h.clamp(max=float(self.min_inv_scale))
+                xyz = out[:, :3] / h
+            else:
+                xyz = out
+            return xyz + self.mean.view(1, 3)
+
+    def predict_map(self, features_bchw: torch.Tensor) -> torch.Tensor:
+        """(B, C, H, W) features -> (B, 3, H, W) scene coordinates."""
+        b, c, h, w = features_bchw.shape
+        flat = features_bchw.permute(0, 2, 3, 1).reshape(-1, c)
+        return self(flat).view(b, h, w, 3).permute(0, 3, 1, 2)
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, torch.Tensor]) -> "Head":
+        """A head whose architecture is read off the keys, as ACE infers it."""
+        blocks = sum(1 for key in state if re.fullmatch(r"\d+c0\.weight", key))
+        homogeneous = state["fc3.weight"].shape[0] == 4
+        in_channels = state["res3_conv1.weight"].shape[1]
+        head = cls(state["mean"].view(3), blocks, homogeneous, in_channels)
+        head.load_state_dict({key: value.float() for key, value in state.items()})
+        return head

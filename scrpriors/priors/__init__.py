@@ -1,0 +1,1 @@
+"""Fitting and training the priors (their use in mapping lives in scrpriors.mapping)."""
