@@ -23,7 +23,7 @@ class RansacConfig:
 
     solver: str = setting("poselib", "'poselib' (LO-RANSAC + bundle refinement) or 'dsac' (64 scored hypotheses)")
     threshold_px: float = setting(10.0, "inlier threshold on the reprojection error, pixels")
-    max_iterations: int = setting(10_000, "poselib: RANSAC iteration cap")
+    max_iterations: int = setting(4_000, "poselib: RANSAC iteration cap (bounds time per query)")
     min_iterations: int = setting(100, "poselib: iterations run even at a high inlier ratio")
     hypotheses: int = setting(64, "dsac: number of pose hypotheses scored")
     refinement_rounds: int = setting(100, "dsac: most rounds of inlier re-selection and PnP refinement")

@@ -115,9 +115,8 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    checkpoints = _Checkpoints(map_path, _fingerprint(scene, config))
-
     encoder, encoder_identity = load_encoder(config.encoder)
+    checkpoints = _Checkpoints(map_path, _fingerprint(scene, config))
     encoder = encoder.to(device, memory_format=torch.channels_last)
     use_depth = prior is not None and prior.needs_depth
     start = time.perf_counter()

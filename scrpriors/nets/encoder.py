@@ -61,7 +61,7 @@ class EncoderIdentity:
     """What a map records about the encoder its head was trained on."""
 
     source: str
-    """'random:SEED' or the file name the weights were read from."""
+    """'random:SEED' or the path the weights were read from."""
     sha256: str
     """Digest of the weights (fp16), to refuse a map paired with the wrong encoder."""
 
@@ -74,6 +74,15 @@ def weights_digest(encoder: Encoder) -> str:
     return digest.hexdigest()
 
 
+def _he_initialise(encoder: Encoder) -> None:
+    """He initialisation keeps untrained features at unit scale; PyTorch's default init
+    shrinks them ~25x over the 11 layers, which slows the head's training badly."""
+    for module in encoder.modules():
+        if isinstance(module, nn.Conv2d):
+            nn.init.kaiming_normal_(module.weight, mode="fan_in", nonlinearity="relu")
+            nn.init.zeros_(module.bias)
+
+
 def load_encoder(source: str | Path) -> tuple[Encoder, EncoderIdentity]:
     """An encoder from a state-dict file, or 'random[:SEED]' for a seeded random init."""
     source = str(source)
@@ -82,6 +91,7 @@ def load_encoder(source: str | Path) -> tuple[Encoder, EncoderIdentity]:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             encoder = Encoder()
+            _he_initialise(encoder)
         source = f"random:{seed}"
         logger.warning("using a randomly initialised encoder (%s): accuracy will be poor", source)
     else:
@@ -98,6 +108,6 @@ def load_encoder(source: str | Path) -> tuple[Encoder, EncoderIdentity]:
             encoder.load_state_dict({k: v.float() for k, v in state.items()})
         except RuntimeError as error:
             raise ValueError(f"{path}: not an ACE encoder state dict ({error})") from error
-        source = path.name
+        source = str(path)
     encoder.eval()
     return encoder, EncoderIdentity(source, weights_digest(encoder))

@@ -1,0 +1,93 @@
+"""RedKitchen b100: map with no prior and with each prior, localize, print the table.
+
+Split "b100" of ../shared/data/7scenes-redkitchen: mapping frames are those with
+(i // 100) % 2 == 0, queries the others (500 / 500). Both are first written in the ACE
+folder format (depth registered to RGB), as a user would prepare them.
+
+    python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import time
+from dataclasses import replace
+from datetime import date
+from pathlib import Path
+
+import torch
+
+from scrpriors.data import load_scene
+from scrpriors.data.ace_format import write_ace_split
+from scrpriors.localize.localizer import LocalizeConfig, localize_scene
+from scrpriors.localize.ransac import RansacConfig
+from scrpriors.mapping.config import config_from_preset
+from scrpriors.mapping.trainer import map_scene
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
+PRIORS = ("none", "laplace-nll", "laplace-wd", "rgbd-laplace", "dsac-rgbd")
+
+
+def prepare(out: Path) -> tuple[Path, Path]:
+    mapping, query = out / "mapping", out / "query"
+    for folder, frames in ((mapping, "blocks:100:even"), (query, "blocks:100:odd")):
+        if not folder.exists():
+            write_ace_split(load_scene(DATA, frames=frames), folder)
+    return mapping, query
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("runs/redkitchen-b100"))
+    parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
+    parser.add_argument("--solvers", nargs="+", default=["poselib"], choices=["poselib", "dsac"])
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    mapping_folder, query_folder = prepare(args.out)
+    mapping_scene, query_scene = load_scene(mapping_folder), load_scene(query_folder)
+    rows = []
+    for prior in args.priors:
+        overrides = {"prior": prior, "encoder": args.encoder}
+        config = config_from_preset(args.preset, **overrides)
+        map_path = args.out / f"{prior}.map.pt"
+        start = time.perf_counter()
+        result = map_scene(mapping_scene, map_path, config)
+        map_seconds = time.perf_counter() - start
+        for solver in args.solvers:
+            localize_config = LocalizeConfig(ransac=replace(RansacConfig(), solver=solver))
+            poses = args.out / f"{prior}.{solver}.poses.txt"
+            located = localize_scene(map_path, query_scene, localize_config, poses)
+            summary = located.summary
+            rows.append(
+                {
+                    "prior": prior,
+                    "solver": solver,
+                    "map_minutes": map_seconds / 60,
+                    "iterations": result.iterations,
+                    "5cm5deg": summary.percent_within["5cm/5deg"],
+                    "10cm5deg": summary.percent_within["10cm/5deg"],
+                    "median_cm": summary.median_translation_m * 100,
+                    "median_deg": summary.median_rotation_deg,
+                    "reloc_ms": located.ms_per_frame,
+                    "encoder": result.encoder,
+                }
+            )
+            print(json.dumps(rows[-1]), flush=True)
+    print(f"\nRedKitchen b100, preset {args.preset}, {platform.processor() or platform.machine()}, "
+          f"{torch.get_num_threads()} threads, {date.today()}\n")
+    print("| prior | solver | mapping min | iterations | 5cm/5deg % | 10cm/5deg % | median cm / deg | reloc ms/frame | encoder |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['prior']} | {r['solver']} | {r['map_minutes']:.1f} | {r['iterations']} | {r['5cm5deg']:.1f} | "
+            f"{r['10cm5deg']:.1f} | {r['median_cm']:.1f} / {r['median_deg']:.2f} | {r['reloc_ms']:.0f} | {r['encoder']} |"
+        )
+    (args.out / "results.json").write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()

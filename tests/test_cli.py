@@ -1,0 +1,39 @@
+import json
+
+import pytest
+
+from scrpriors.cli import main
+
+
+def test_map_localize_and_fit_prior_from_the_command_line(data_dir, tmp_path, capsys):
+    stairs = data_dir / "7scenes-stairs-mini" / "stairs"
+    split = tmp_path / "train"
+    assert main(["convert", str(stairs), str(split), "--split", "train"]) == 0
+    map_path = tmp_path / "stairs.map.pt"
+    args = ["map", str(split), str(map_path), "--prior", "laplace-wd", "--buffer-size", "4096",
+            "--batch-size", "512", "--iterations", "20"]
+    assert main(args) == 0
+    poses = tmp_path / "poses.txt"
+    assert main(["localize", str(map_path), str(stairs), "--poses-out", str(poses)]) == 0
+    out = capsys.readouterr().out
+    assert "5cm/5deg" in out and "ms per image" in out
+    assert len(poses.read_text().splitlines()) == 6
+    prior_file = tmp_path / "prior.json"
+    assert main(["fit-depth-prior", str(split), "--out", str(prior_file)]) == 0
+    prior = json.loads(prior_file.read_text())
+    assert 0.3 < prior["mu"] < 5 and prior["b"] > 0
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["map", "{tmp}/missing", "{tmp}/m.pt"], "missing: no such folder"),
+        (["localize", "{tmp}/none.pt", "{stairs}", "--poses-out", "{tmp}/p.txt"], "none.pt: map file not found"),
+        (["map", "{stairs}", "{tmp}/m.pt", "--prior", "gaussian"], "unknown prior 'gaussian'"),
+    ],
+)
+def test_errors_name_the_problem(args, message, tmp_path, data_dir, capsys):
+    stairs = data_dir / "7scenes-stairs-mini" / "stairs"
+    filled = [a.format(tmp=tmp_path, stairs=stairs) for a in args]
+    assert main(filled) == 2
+    assert message in capsys.readouterr().err

@@ -1,0 +1,87 @@
+import torch
+from torch import nn
+
+from scrpriors.mapfile import load_map, save_map
+from scrpriors.nets.encoder import Encoder, load_encoder
+from scrpriors.nets.head import Head
+
+OFFICIAL_ENCODER_SHAPES = {
+    "conv1": (32, 1, 3, 3), "conv2": (64, 32, 3, 3), "conv3": (128, 64, 3, 3), "conv4": (256, 128, 3, 3),
+    "res1_conv1": (256, 256, 3, 3), "res1_conv2": (256, 256, 1, 1), "res1_conv3": (256, 256, 3, 3),
+    "res2_conv1": (512, 256, 3, 3), "res2_conv2": (512, 512, 1, 1), "res2_conv3": (512, 512, 3, 3),
+    "res2_skip": (512, 256, 1, 1),
+}
+
+
+def official_head_state(blocks: int = 1) -> dict[str, torch.Tensor]:
+    """A state dict laid out as ACE saves heads: 1x1 conv weights, fp16, with its buffers."""
+    torch.manual_seed(0)
+    names = ["res3_conv1", "res3_conv2", "res3_conv3"]
+    names += [f"{b}c{i}" for b in range(blocks) for i in range(3)] + ["fc1", "fc2", "fc3"]
+    state = {}
+    for name in names:
+        out_channels = 4 if name == "fc3" else 512
+        conv = nn.Conv2d(512, out_channels, 1)
+        state[f"{name}.weight"], state[f"{name}.bias"] = conv.weight.detach(), conv.bias.detach()
+    state |= {
+        "max_scale": torch.tensor([4.0]), "min_scale": torch.tensor([0.01]),
+        "max_inv_scale": torch.tensor([0.25]), "min_inv_scale": torch.tensor([100.0]),
+        "h_beta": torch.tensor([0.6931471805599453 / 0.75]), "mean": torch.tensor([1.0, 2.0, 3.0]).view(1, 3, 1, 1),
+    }
+    return {k: v.half() for k, v in state.items()}
+
+
+def conv_head_reference(state, features_bchw):
+    """ACE's forward pass written with 1x1 convolutions, to check the linear version."""
+    s = {k: v.float() for k, v in state.items()}
+    conv = lambda x, n: nn.functional.conv2d(x, s[f"{n}.weight"], s[f"{n}.bias"])  # noqa: E731
+    relu = torch.relu
+    x = relu(conv(relu(conv(relu(conv(features_bchw, "res3_conv1")), "res3_conv2")), "res3_conv3"))
+    res = features_bchw + x
+    x = relu(conv(relu(conv(relu(conv(res, "0c0")), "0c1")), "0c2"))
+    res = res + x
+    out = conv(relu(conv(relu(conv(res, "fc1")), "fc2")), "fc3")
+    h = nn.functional.softplus(out[:, 3:], beta=float(s["h_beta"])) + 0.25
+    return out[:, :3] / h.clamp(max=100.0) + s["mean"]
+
+
+def test_encoder_has_the_official_keys_and_shapes():
+    state = Encoder().state_dict()
+    expected = {f"{n}.weight": shape for n, shape in OFFICIAL_ENCODER_SHAPES.items()}
+    expected |= {f"{n}.bias": (shape[0],) for n, shape in OFFICIAL_ENCODER_SHAPES.items()}
+    assert {k: tuple(v.shape) for k, v in state.items()} == expected
+
+
+def test_encoder_output_stride_and_official_file_loads(tmp_path):
+    official = {k: v.clone() for k, v in Encoder().state_dict().items()}
+    path = tmp_path / "ace_encoder_pretrained.pt"
+    torch.save(official, path)
+    encoder, identity = load_encoder(path)
+    assert identity.source == str(path)
+    assert torch.equal(encoder.conv1.weight, official["conv1.weight"])
+    with torch.no_grad():
+        assert encoder(torch.zeros(1, 1, 480, 640)).shape == (1, 512, 60, 80)
+
+
+def test_official_head_state_dict_loads_and_matches_conv_forward():
+    state = official_head_state()
+    head = Head.from_state_dict(state)
+    assert set(head.state_dict()) == set(state)
+    assert all(head.state_dict()[k].shape == v.shape for k, v in state.items())
+    features = torch.randn(2, 512, 3, 4)
+    with torch.no_grad():
+        torch.testing.assert_close(head.predict_map(features), conv_head_reference(state, features), atol=1e-4, rtol=1e-4)
+
+
+def test_map_file_round_trip_and_bare_ace_head(tmp_path):
+    head = Head.from_state_dict(official_head_state())
+    _, identity = load_encoder("random:3")
+    path = save_map(tmp_path / "scene.map.pt", head, identity, {"prior": "none"})
+    loaded = load_map(path)
+    assert loaded.encoder == identity and loaded.config == {"prior": "none"}
+    features = torch.randn(5, 512)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded.head(features), head(features))
+    bare = tmp_path / "ace_head.pt"
+    torch.save(official_head_state(), bare)
+    assert load_map(bare).encoder is None

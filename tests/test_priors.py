@@ -1,0 +1,110 @@
+import numpy as np
+import pytest
+import torch
+
+from scrpriors.mapping.batch import make_batch
+from scrpriors.mapping.losses import mapping_loss, soft_clamp_tau
+from scrpriors.mapping.priors import (
+    DSACRGBDPrior,
+    LaplaceNLLPrior,
+    LaplaceWassersteinPrior,
+    RGBDLaplacePrior,
+    laplace_quantiles,
+)
+from scrpriors.priors.depth_prior import fit_laplace
+
+K = torch.tensor([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+
+
+def batch_at_depths(depth_b, pixels_b2=None, measured=None, iteration=0, total=100):
+    """Predictions straight ahead of an identity camera at the given depths."""
+    n = depth_b.shape[0]
+    pixels = torch.full((n, 2), 0.0) + torch.tensor([320.0, 240.0]) if pixels_b2 is None else pixels_b2
+    ray = torch.stack([(pixels[:, 0] - 320) / 500, (pixels[:, 1] - 240) / 500, torch.ones(n)], 1)
+    coords = (ray * depth_b[:, None]).clone().requires_grad_(True)
+    identity = torch.eye(4)[:3].expand(n, 3, 4)
+    batch = make_batch(coords, identity, identity, K.expand(n, 3, 3), pixels, measured, iteration, total)
+    return batch, coords
+
+
+def test_laplace_nll_gradient_is_sign_over_b():
+    mu, b = 1.73, 0.6
+    depth = torch.tensor([0.5, 1.0, 2.0, 3.0])
+    batch, coords = batch_at_depths(depth)
+    LaplaceNLLPrior(1.0, mu, b)(batch).backward()
+    per_point_gradient = coords.grad[:, 2] * batch.size
+    np.testing.assert_allclose(per_point_gradient.numpy(), (torch.sign(depth - mu) / b).numpy(), rtol=1e-5)
+
+
+def test_laplace_nll_value_matches_closed_form():
+    batch, _ = batch_at_depths(torch.tensor([1.0, 2.5]))
+    expected = np.mean([abs(1.0 - 1.73) / 0.6 + np.log(1.2), abs(2.5 - 1.73) / 0.6 + np.log(1.2)])
+    assert float(LaplaceNLLPrior(1.0, 1.73, 0.6)(batch)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_wasserstein_of_laplace_quantiles_is_zero_and_positive_otherwise():
+    quantiles = laplace_quantiles(5120, 1.73, 0.6)
+    shuffled = quantiles[torch.randperm(5120)]
+    batch, _ = batch_at_depths(shuffled)
+    prior = LaplaceWassersteinPrior(1.0, 1.73, 0.6)
+    assert float(prior(batch)) < 1e-5
+    shifted, _ = batch_at_depths(shuffled + 0.5)
+    assert float(prior(shifted)) == pytest.approx(0.5, abs=1e-4)
+
+
+def test_laplace_quantiles_median_and_spread():
+    q = laplace_quantiles(100001, 1.73, 0.6)
+    assert float(q.median()) == pytest.approx(1.73, abs=1e-4)
+    assert float((q - 1.73).abs().mean()) == pytest.approx(0.6, rel=2e-3)
+
+
+def test_rgbd_laplace_ignores_pixels_without_measured_depth():
+    depth = torch.tensor([1.0, 1.0])
+    measured = torch.tensor([1.2, 0.0])
+    batch, coords = batch_at_depths(depth, measured=measured)
+    value = RGBDLaplacePrior(1.0)(batch)
+    assert float(value) == pytest.approx((0.2 / 0.1 + np.log(0.2)) / 2, rel=1e-4)
+    value.backward()
+    assert coords.grad[1].abs().sum() == 0
+
+
+def test_dsac_rgbd_claims_far_points_only():
+    depth = torch.tensor([2.0, 2.05, 3.0])
+    measured = torch.tensor([2.0, 2.0, 0.0])
+    batch, _ = batch_at_depths(depth, measured=measured)
+    prior = DSACRGBDPrior(1.0)
+    assert prior.claimed_b(batch).tolist() == [False, False, False]
+    far, _ = batch_at_depths(torch.tensor([2.5, 2.0]), measured=torch.tensor([2.0, 2.0]))
+    assert prior.claimed_b(far).tolist() == [True, False]
+    assert float(prior(far)) == pytest.approx(0.5 / 2, rel=1e-5)
+
+
+def test_dynamic_tanh_threshold_schedule():
+    assert soft_clamp_tau(0, 100) == pytest.approx(51.0)
+    assert soft_clamp_tau(100, 100) == pytest.approx(1.0)
+    assert soft_clamp_tau(50, 100) > 40
+
+
+def test_ace_structure_pulls_points_behind_the_camera_to_10m_along_the_ray():
+    batch, coords = batch_at_depths(torch.tensor([-1.0]))
+    assert not bool(batch.valid_b[0])
+    loss = mapping_loss(batch, "ace", None)
+    assert float(loss) == pytest.approx(11.0)
+    loss.backward()
+    assert float(coords.grad[0, 2]) == pytest.approx(-1.0)
+
+
+def test_probabilistic_structure_adds_weighted_prior_to_reprojection():
+    pixels = torch.tensor([[330.0, 240.0]])
+    batch, _ = batch_at_depths(torch.tensor([2.0]), pixels_b2=pixels)
+    prior = LaplaceNLLPrior(0.1, 1.73, 0.6)
+    loss = mapping_loss(batch, "probabilistic", prior)
+    assert float(loss) == pytest.approx(float(prior(batch)), abs=1e-5)
+
+
+def test_fit_laplace_recovers_parameters():
+    rng = np.random.default_rng(0)
+    samples = rng.laplace(2.1, 0.7, size=200_000)
+    mu, b = fit_laplace(samples)
+    assert mu == pytest.approx(2.1, abs=0.01)
+    assert b == pytest.approx(0.7, abs=0.01)
