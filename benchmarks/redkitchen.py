@@ -2,10 +2,12 @@
 
 Split "b100" of ../shared/data/7scenes-redkitchen: mapping frames are those with
 (i // 100) % 2 == 0, queries the others (500 / 500). Both are first written in the ACE
-folder format (depth registered to RGB), as a user would prepare them.
+folder format (depth registered to RGB), as a user would prepare them. Rows of earlier
+runs of other priors are kept in OUT/results.json and printed with the new ones.
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,6 +50,8 @@ def main() -> None:
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     mapping_folder, query_folder = prepare(args.out)
+    results_path = args.out / "results.json"
+    earlier = json.loads(results_path.read_text()) if results_path.is_file() else []
     mapping_scene, query_scene = load_scene(mapping_folder), load_scene(query_folder)
     rows = []
     for prior in args.priors:
@@ -77,16 +81,22 @@ def main() -> None:
                 }
             )
             print(json.dumps(rows[-1]), flush=True)
-    print(f"\nRedKitchen b100, preset {args.preset}, {platform.processor() or platform.machine()}, "
-          f"{torch.get_num_threads()} threads, {date.today()}\n")
-    print("| prior | solver | mapping min | iterations | 5cm/5deg % | 10cm/5deg % | median cm / deg | reloc ms/frame | encoder |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    rows = [r for r in earlier if r["prior"] not in args.priors] + rows
+    rows.sort(key=lambda r: (PRIORS.index(r["prior"]), r["solver"]))
+    print(
+        f"\nRedKitchen b100, preset {args.preset}, {platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} threads, {date.today()}\n"
+    )
+    header = ["prior", "solver", "mapping min", "iterations", "5cm/5deg %", "10cm/5deg %", "median cm / deg"]
+    header += ["reloc ms/frame", "encoder"]
+    print("| " + " | ".join(header) + " |")
+    print("|---" * len(header) + "|")
     for r in rows:
-        print(
-            f"| {r['prior']} | {r['solver']} | {r['map_minutes']:.1f} | {r['iterations']} | {r['5cm5deg']:.1f} | "
-            f"{r['10cm5deg']:.1f} | {r['median_cm']:.1f} / {r['median_deg']:.2f} | {r['reloc_ms']:.0f} | {r['encoder']} |"
-        )
-    (args.out / "results.json").write_text(json.dumps(rows, indent=2))
+        cells = [r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"]), f"{r['5cm5deg']:.1f}"]
+        cells += [f"{r['10cm5deg']:.1f}", f"{r['median_cm']:.1f} / {r['median_deg']:.2f}", f"{r['reloc_ms']:.0f}"]
+        cells += [r["encoder"]]
+        print("| " + " | ".join(cells) + " |")
+    results_path.write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":

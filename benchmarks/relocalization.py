@@ -5,6 +5,7 @@
 Prints, for each setting, % at 5cm/5deg and 10cm/5deg, median errors and the mean ms per
 query of image loading, network (encoder + head) and pose solving.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -13,14 +14,12 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from scrpriors.data import load_scene
 from scrpriors.eval.metrics import summarise
 from scrpriors.geometry import pose_errors
-from scrpriors.localize.localizer import _encoder_for, predict_scene_coordinates
+from scrpriors.localize.localizer import ScenePredictor
 from scrpriors.localize.ransac import RansacConfig, estimate_pose
-from scrpriors.mapfile import load_map
 
 SETTINGS = {
     "poselib 10000 its": replace(RansacConfig(), max_iterations=10_000),
@@ -39,23 +38,23 @@ def main() -> None:
     parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     args = parser.parse_args()
     scene = load_scene(args.query, frames=args.frames)
-    scene_map = load_map(args.map)
-    device = torch.device("cpu")
-    encoder = _encoder_for(scene_map, None).to(memory_format=torch.channels_last)
+    predictor = ScenePredictor(args.map, device="cpu")
     predictions, load_ms, net_ms = [], [], []
     for frame in scene.frames:
         start = time.perf_counter()
         frame.load_rgb()
         load_ms.append(1000 * (time.perf_counter() - start))
         start = time.perf_counter()
-        predictions.append(predict_scene_coordinates(frame, encoder, scene_map, device))
+        predictions.append(predictor.predict(frame))
         net_ms.append(1000 * (time.perf_counter() - start) - load_ms[-1])
-    print(f"{len(scene)} queries; image loading {np.mean(load_ms):.1f} ms, network {np.mean(net_ms):.1f} ms per query\n")
+    print(
+        f"{len(scene)} queries; image loading {np.mean(load_ms):.1f} ms, network {np.mean(net_ms):.1f} ms per query\n"
+    )
     print("| setting | 5cm/5deg % | 10cm/5deg % | median cm / deg | solver ms | end-to-end ms |")
     print("|---|---|---|---|---|---|")
     for name in args.settings:
         errors, solver_ms = [], []
-        for frame, (pixels, coords, intrinsics) in zip(scene.frames, predictions):
+        for frame, (pixels, coords, intrinsics) in zip(scene.frames, predictions, strict=True):
             start = time.perf_counter()
             estimate = estimate_pose(pixels, coords, intrinsics, SETTINGS[name])
             solver_ms.append(1000 * (time.perf_counter() - start))
@@ -65,7 +64,8 @@ def main() -> None:
         total = np.mean(net_ms) + np.mean(solver_ms)
         print(
             f"| {name} | {s.percent_within['5cm/5deg']:.1f} | {s.percent_within['10cm/5deg']:.1f} | "
-            f"{s.median_translation_m * 100:.1f} / {s.median_rotation_deg:.2f} | {np.mean(solver_ms):.0f} | {total:.0f} |"
+            f"{s.median_translation_m * 100:.1f} / {s.median_rotation_deg:.2f} | "
+            f"{np.mean(solver_ms):.0f} | {total:.0f} |"
         )
 
 

@@ -1,14 +1,19 @@
 """The `scrpriors` command: parse options into configs and call the stage functions."""
+
 from __future__ import annotations
 
 import argparse
 import logging
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
 from scrpriors.cli_config import add_config_options, config_overrides
 from scrpriors.data.loader import LAYOUTS, load_scene
+from scrpriors.data.synthetic.generate import SynthConfig
+from scrpriors.demo import DemoConfig
+from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
@@ -20,9 +25,12 @@ SCENE_HELP = (
 
 
 def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> None:
-    parser.add_argument("--split", default=default_split, help=f"7-Scenes split, train or test (default: {default_split})")
     parser.add_argument(
-        "--frames", default="all",
+        "--split", default=default_split, help=f"7-Scenes split, train or test (default: {default_split})"
+    )
+    parser.add_argument(
+        "--frames",
+        default="all",
         help="frame selection: all, every:K[:OFFSET], blocks:N:even|odd, range:START:STOP (default: all)",
     )
     parser.add_argument("--layout", default="auto", choices=LAYOUTS, help="folder layout (default: auto-detect)")
@@ -41,7 +49,11 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    priors = "; ".join(f"{name}: {spec.description} (weight {spec.default_weight:g})" for name, spec in PRIORS.items() if name != "none")
+    priors = "; ".join(
+        f"{name}: {spec.description} (weight {spec.default_weight:g})"
+        for name, spec in PRIORS.items()
+        if name != "none"
+    )
     mapping = commands.add_parser(
         "map",
         help="train a scene coordinate regression head from posed images",
@@ -51,7 +63,9 @@ def _build_parser() -> argparse.ArgumentParser:
     mapping.add_argument("scene", type=Path, metavar="SCENE", help=SCENE_HELP)
     mapping.add_argument("map", type=Path, metavar="MAP", help="map file to write")
     mapping.add_argument(
-        "--preset", choices=sorted(PRESETS), default=None,
+        "--preset",
+        choices=sorted(PRESETS),
+        default=None,
         help="cpu: short schedule for a laptop CPU; paper: ACE's (default: paper with CUDA, else cpu)",
     )
     _add_scene_options(mapping, "train")
@@ -61,21 +75,22 @@ def _build_parser() -> argparse.ArgumentParser:
     mapping.set_defaults(run=_run_map)
 
     localize = commands.add_parser(
-        "localize", help="estimate the poses of query images against a map",
+        "localize",
+        help="estimate the poses of query images against a map",
         description="Relocalize QUERY's images against MAP with RANSAC + PnP and write ACE's pose file "
         "(name qw qx qy qz tx ty tz r_err_deg t_err_m inliers, world-to-camera).",
     )
     localize.add_argument("map", type=Path, metavar="MAP", help="map file written by `scrpriors map`, or an ACE head")
     localize.add_argument("query", type=Path, metavar="QUERY", help=SCENE_HELP)
     localize.add_argument("--poses-out", type=Path, required=True, help="pose file to write")
-    localize.add_argument("--encoder", default=None, help="encoder weights (default: the one the map records)")
-    localize.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    add_config_options(localize, LocalizeConfig)
     _add_scene_options(localize, "test")
     add_config_options(localize, RansacConfig)
     localize.set_defaults(run=_run_localize)
 
     fit = commands.add_parser(
-        "fit-depth-prior", help="fit a Laplace depth prior to the depth maps of scenes",
+        "fit-depth-prior",
+        help="fit a Laplace depth prior to the depth maps of scenes",
         description="Maximum-likelihood Laplace (mu, b) of the valid depths of random frames of the SCENEs.",
     )
     fit.add_argument("scenes", type=Path, nargs="+", metavar="SCENE", help=SCENE_HELP)
@@ -86,7 +101,8 @@ def _build_parser() -> argparse.ArgumentParser:
     fit.set_defaults(run=_run_fit_depth_prior)
 
     convert = commands.add_parser(
-        "convert", help="write a scene (or a frame selection of it) as an ACE split folder",
+        "convert",
+        help="write a scene (or a frame selection of it) as an ACE split folder",
         description="Read SCENE in any supported layout and write it to OUT as an ACE split "
         "(rgb/, poses/, calibration/, depth/ registered to RGB).",
     )
@@ -94,6 +110,31 @@ def _build_parser() -> argparse.ArgumentParser:
     convert.add_argument("out", type=Path, metavar="OUT", help="new folder to write")
     _add_scene_options(convert, "train")
     convert.set_defaults(run=_run_convert)
+
+    synth = commands.add_parser(
+        "synth",
+        help="render procedural indoor rooms (RGB-D, poses, point clouds)",
+        description="Generate N seeded rooms into OUT/scene-SEED/ with train/ and test/ ACE splits "
+        "(separate mapping and query trajectories) and points.ply (metres, z up, floor at z = 0).",
+    )
+    synth.add_argument("out", type=Path, metavar="OUT", help="folder to write the scenes into")
+    synth.add_argument("--scenes", type=int, default=1, help="number of scenes (default: 1)")
+    synth.add_argument("--first-seed", type=int, default=0, help="seed of the first scene (default: 0)")
+    add_config_options(synth, SynthConfig)
+    synth.set_defaults(run=_run_synth)
+
+    demo = commands.add_parser(
+        "demo",
+        help="see scrpriors work on a generated room: map, relocalize, report",
+        description="Render a procedural room, map it without and with a prior, relocalize the query "
+        "frames and write a report (summary.md, figures, maps, pose files) to --out. Re-running reuses "
+        "what is there.",
+    )
+    demo.add_argument(
+        "--out", type=Path, default=Path("scrpriors-demo"), help="report folder (default: scrpriors-demo)"
+    )
+    add_config_options(demo, DemoConfig)
+    demo.set_defaults(run=_run_demo)
     return parser
 
 
@@ -115,10 +156,10 @@ def _run_map(args: argparse.Namespace) -> None:
 
 
 def _run_localize(args: argparse.Namespace) -> None:
-    from scrpriors.localize.localizer import LocalizeConfig, localize_scene
+    from scrpriors.localize.localizer import localize_scene
 
     ransac = replace(RansacConfig(), **config_overrides(args, RansacConfig))
-    config = LocalizeConfig(encoder=args.encoder, device=args.device, ransac=ransac)
+    config = replace(LocalizeConfig(), **config_overrides(args, LocalizeConfig), ransac=ransac)
     scene = _scene(args, args.query)
     result = localize_scene(args.map, scene, config, args.poses_out)
     print(f"{len(result.queries)} poses written to {args.poses_out} ({result.ms_per_frame:.0f} ms per image)")
@@ -140,6 +181,31 @@ def _run_convert(args: argparse.Namespace) -> None:
     scene = _scene(args, args.scene)
     write_ace_split(scene, args.out)
     print(f"{len(scene)} frames written to {args.out}")
+
+
+def _run_synth(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from scrpriors.data.synthetic.generate import synthesize_scene
+
+    config = replace(SynthConfig(), **config_overrides(args, SynthConfig))
+    seeds = range(args.first_seed, args.first_seed + args.scenes)
+    for seed in tqdm(seeds, desc="scenes", unit="scene", disable=None):
+        folder = args.out / f"scene-{seed:04d}"
+        if folder.exists():
+            print(f"{folder} exists; skipped")
+            continue
+        synthesize_scene(seed, folder, config)
+    print(f"{args.scenes} scenes in {args.out}")
+
+
+def _run_demo(args: argparse.Namespace) -> None:
+    from scrpriors.demo import run_demo
+
+    start = time.perf_counter()
+    summary = run_demo(args.out, replace(DemoConfig(), **config_overrides(args, DemoConfig)))
+    print(summary.read_text().split("\n\n![")[0])
+    print(f"\nreport written to {summary} ({time.perf_counter() - start:.0f} s)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,5 @@
 """Generating command-line options from config dataclasses, so defaults live in one place."""
+
 from __future__ import annotations
 
 import argparse
@@ -33,12 +34,18 @@ def add_config_options(
         if field.name in skip or dataclasses.is_dataclass(kind):
             continue
         default = getattr(instance, field.name)
-        note = (defaults_note or {}).get(field.name, f"default: {default:.4g}" if isinstance(default, float) else f"default: {default}")
-        help_text = f"{field.metadata.get('help', '')} ({note})"
+        shown = f"{default:.4g}" if isinstance(default, float) else str(default)
+        note = (defaults_note or {}).get(field.name, None if default is None else f"default: {shown}")
+        doc = field.metadata.get("help", "")
+        help_text = f"{doc} ({note})" if note else doc
         if kind is bool:
-            parser.add_argument(_option(field.name), action=argparse.BooleanOptionalAction, default=None, help=help_text)
+            parser.add_argument(
+                _option(field.name), action=argparse.BooleanOptionalAction, default=None, help=help_text
+            )
         else:
-            parser.add_argument(_option(field.name), type=kind, default=None, metavar=field.name.upper(), help=help_text)
+            parser.add_argument(
+                _option(field.name), type=kind, default=None, metavar=field.name.upper(), help=help_text
+            )
 
 
 def config_overrides(args: argparse.Namespace, config_type: type) -> dict:

@@ -4,6 +4,7 @@ Inside the package a pose is a camera-to-world 4x4 matrix with OpenCV camera axe
 (x right, y down, z forward), in metres. Conversions to other conventions happen at the
 edges (readers, writers), named for their direction.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -31,26 +32,22 @@ class Intrinsics:
     height: int
 
     @classmethod
-    def from_focal(cls, focal: float, width: int, height: int) -> "Intrinsics":
+    def from_focal(cls, focal: float, width: int, height: int) -> Intrinsics:
         """One focal length and the principal point at the image centre (ACE's convention)."""
         return cls(focal, focal, width / 2.0, height / 2.0, width, height)
 
     @property
     def matrix(self) -> np.ndarray:
         """The 3x3 calibration matrix K."""
-        return np.array(
-            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
-        )
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
-    def scaled(self, factor: float) -> "Intrinsics":
+    def scaled(self, factor: float) -> Intrinsics:
         """Intrinsics of the image resized by `factor` (pixel-corner convention)."""
         width = int(round(self.width * factor))
         height = int(round(self.height * factor))
-        return Intrinsics(
-            self.fx * factor, self.fy * factor, self.cx * factor, self.cy * factor, width, height
-        )
+        return Intrinsics(self.fx * factor, self.fy * factor, self.cx * factor, self.cy * factor, width, height)
 
-    def with_size(self, width: int, height: int) -> "Intrinsics":
+    def with_size(self, width: int, height: int) -> Intrinsics:
         return replace(self, width=width, height=height)
 
 

@@ -4,6 +4,7 @@ One torch file holding a versioned dict: head weights (fp16) and architecture, t
 identity of the encoder the head was trained on, the scene's mean, the image
 normalisation and the mapping config. A plain ACE head state dict loads as well.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass

@@ -1,4 +1,5 @@
 """Device choice and the mixed-precision contexts used on each device."""
+
 from __future__ import annotations
 
 import contextlib

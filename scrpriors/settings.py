@@ -1,4 +1,5 @@
 """Declaring config fields with their one-line documentation, read by the CLI generator."""
+
 from __future__ import annotations
 
 import dataclasses

@@ -10,8 +10,19 @@ def test_map_localize_and_fit_prior_from_the_command_line(data_dir, tmp_path, ca
     split = tmp_path / "train"
     assert main(["convert", str(stairs), str(split), "--split", "train"]) == 0
     map_path = tmp_path / "stairs.map.pt"
-    args = ["map", str(split), str(map_path), "--prior", "laplace-wd", "--buffer-size", "4096",
-            "--batch-size", "512", "--iterations", "20"]
+    args = [
+        "map",
+        str(split),
+        str(map_path),
+        "--prior",
+        "laplace-wd",
+        "--buffer-size",
+        "4096",
+        "--batch-size",
+        "512",
+        "--iterations",
+        "20",
+    ]
     assert main(args) == 0
     poses = tmp_path / "poses.txt"
     assert main(["localize", str(map_path), str(stairs), "--poses-out", str(poses)]) == 0
@@ -28,7 +39,10 @@ def test_map_localize_and_fit_prior_from_the_command_line(data_dir, tmp_path, ca
     "args, message",
     [
         (["map", "{tmp}/missing", "{tmp}/m.pt"], "missing: no such folder"),
-        (["localize", "{tmp}/none.pt", "{stairs}", "--poses-out", "{tmp}/p.txt"], "none.pt: map file not found"),
+        (
+            ["localize", "{tmp}/none.pt", "{stairs}", "--poses-out", "{tmp}/p.txt"],
+            "none.pt: map file not found",
+        ),
         (["map", "{stairs}", "{tmp}/m.pt", "--prior", "gaussian"], "unknown prior 'gaussian'"),
     ],
 )

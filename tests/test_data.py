@@ -79,7 +79,7 @@ def test_ace_split_round_trip(data_dir, tmp_path):
     out = write_ace_split(scene, tmp_path / "train")
     back = load_scene(out)
     assert len(back) == len(scene) and back.has_depth
-    for original, copy in zip(scene.frames, back.frames):
+    for original, copy in zip(scene.frames, back.frames, strict=True):
         np.testing.assert_allclose(copy.cam_to_world, original.cam_to_world, atol=1e-8)
         assert copy.intrinsics == original.intrinsics
         assert np.abs(copy.load_depth_m() - original.load_depth_m()).max() <= 0.0005 + 1e-6

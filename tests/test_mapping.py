@@ -1,4 +1,5 @@
 """Mapping on small real subsets: a map that localizes, resuming, determinism."""
+
 import numpy as np
 import pytest
 import torch
@@ -67,7 +68,9 @@ def test_rgbd_prior_without_depth_is_refused(tmp_path, data_dir):
     from scrpriors.data.scene import DatasetError, Scene
 
     scene = load_scene(data_dir / "7scenes-redkitchen", frames="range:0:2")
-    no_depth = Scene(scene.root, tuple(type(f)(f.name, f.image_path, f.intrinsics, f.cam_to_world) for f in scene.frames))
+    no_depth = Scene(
+        scene.root, tuple(type(f)(f.name, f.image_path, f.intrinsics, f.cam_to_world) for f in scene.frames)
+    )
     with pytest.raises(DatasetError, match="needs depth maps"):
         trainer.map_scene(no_depth, tmp_path / "m.pt", config_from_preset("cpu", prior="rgbd-laplace", **TINY))
     assert not np.any([p.name.endswith(".pt") for p in tmp_path.iterdir()])

@@ -6,9 +6,16 @@ from scrpriors.nets.encoder import Encoder, load_encoder
 from scrpriors.nets.head import Head
 
 OFFICIAL_ENCODER_SHAPES = {
-    "conv1": (32, 1, 3, 3), "conv2": (64, 32, 3, 3), "conv3": (128, 64, 3, 3), "conv4": (256, 128, 3, 3),
-    "res1_conv1": (256, 256, 3, 3), "res1_conv2": (256, 256, 1, 1), "res1_conv3": (256, 256, 3, 3),
-    "res2_conv1": (512, 256, 3, 3), "res2_conv2": (512, 512, 1, 1), "res2_conv3": (512, 512, 3, 3),
+    "conv1": (32, 1, 3, 3),
+    "conv2": (64, 32, 3, 3),
+    "conv3": (128, 64, 3, 3),
+    "conv4": (256, 128, 3, 3),
+    "res1_conv1": (256, 256, 3, 3),
+    "res1_conv2": (256, 256, 1, 1),
+    "res1_conv3": (256, 256, 3, 3),
+    "res2_conv1": (512, 256, 3, 3),
+    "res2_conv2": (512, 512, 1, 1),
+    "res2_conv3": (512, 512, 3, 3),
     "res2_skip": (512, 256, 1, 1),
 }
 
@@ -24,9 +31,12 @@ def official_head_state(blocks: int = 1) -> dict[str, torch.Tensor]:
         conv = nn.Conv2d(512, out_channels, 1)
         state[f"{name}.weight"], state[f"{name}.bias"] = conv.weight.detach(), conv.bias.detach()
     state |= {
-        "max_scale": torch.tensor([4.0]), "min_scale": torch.tensor([0.01]),
-        "max_inv_scale": torch.tensor([0.25]), "min_inv_scale": torch.tensor([100.0]),
-        "h_beta": torch.tensor([0.6931471805599453 / 0.75]), "mean": torch.tensor([1.0, 2.0, 3.0]).view(1, 3, 1, 1),
+        "max_scale": torch.tensor([4.0]),
+        "min_scale": torch.tensor([0.01]),
+        "max_inv_scale": torch.tensor([0.25]),
+        "min_inv_scale": torch.tensor([100.0]),
+        "h_beta": torch.tensor([0.6931471805599453 / 0.75]),
+        "mean": torch.tensor([1.0, 2.0, 3.0]).view(1, 3, 1, 1),
     }
     return {k: v.half() for k, v in state.items()}
 
@@ -70,7 +80,9 @@ def test_official_head_state_dict_loads_and_matches_conv_forward():
     assert all(head.state_dict()[k].shape == v.shape for k, v in state.items())
     features = torch.randn(2, 512, 3, 4)
     with torch.no_grad():
-        torch.testing.assert_close(head.predict_map(features), conv_head_reference(state, features), atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(
+            head.predict_map(features), conv_head_reference(state, features), atol=1e-4, rtol=1e-4
+        )
 
 
 def test_map_file_round_trip_and_bare_ace_head(tmp_path):

@@ -68,15 +68,17 @@ def test_rgbd_laplace_ignores_pixels_without_measured_depth():
     assert coords.grad[1].abs().sum() == 0
 
 
-def test_dsac_rgbd_claims_far_points_only():
-    depth = torch.tensor([2.0, 2.05, 3.0])
-    measured = torch.tensor([2.0, 2.0, 0.0])
-    batch, _ = batch_at_depths(depth, measured=measured)
+def test_dsac_rgbd_supervises_far_points_and_ignores_points_without_depth():
     prior = DSACRGBDPrior(1.0)
-    assert prior.claimed_b(batch).tolist() == [False, False, False]
-    far, _ = batch_at_depths(torch.tensor([2.5, 2.0]), measured=torch.tensor([2.0, 2.0]))
-    assert prior.claimed_b(far).tolist() == [True, False]
-    assert float(prior(far)) == pytest.approx(0.5 / 2, rel=1e-5)
+    near, _ = batch_at_depths(torch.tensor([2.0, 2.05]), measured=torch.tensor([2.0, 2.0]))
+    assert prior.claimed_b(near).tolist() == [False, False]
+    assert float(prior(near)) == 0.0
+    mixed, coords = batch_at_depths(torch.tensor([2.5, 2.0, 3.0]), measured=torch.tensor([2.0, 2.0, 0.0]))
+    assert prior.claimed_b(mixed).tolist() == [True, False, True]
+    value = prior(mixed)
+    assert float(value) == pytest.approx(0.5 / 3, rel=1e-5)
+    value.backward()
+    assert coords.grad[2].abs().sum() == 0, "no target, no gradient"
 
 
 def test_dynamic_tanh_threshold_schedule():

@@ -4,13 +4,15 @@ Files are paired by sorted file name. poses/*.txt hold 4x4 camera-to-world matri
 calibration/*.txt one focal length (principal point at the image centre) or a 3x3 K,
 depth/*.png 16-bit depth in millimetres registered to the RGB image (0 = invalid).
 """
+
 from __future__ import annotations
 
-import os
 import shutil
-import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from scrpriors.atomic import atomic_folder
 from scrpriors.data.images import IMAGE_SUFFIXES, image_size, write_depth_mm
 from scrpriors.data.poses_io import read_cam_to_world, read_matrix, write_cam_to_world
 from scrpriors.data.scene import DatasetError, DepthSource, Frame, Scene
@@ -74,32 +76,32 @@ def _calibration_text(intrinsics: Intrinsics) -> str:
     return "\n".join(" ".join(f"{v:.10g}" for v in row) for row in intrinsics.matrix) + "\n"
 
 
+def make_split_folders(folder: Path, with_depth: bool) -> None:
+    for sub in ("rgb", "poses", "calibration") + (("depth",) if with_depth else ()):
+        (folder / sub).mkdir()
+
+
+def write_frame_geometry(folder: Path, stem: str, cam_to_world: np.ndarray, intrinsics: Intrinsics) -> None:
+    """poses/STEM.txt and calibration/STEM.txt of one frame."""
+    write_cam_to_world(folder / "poses" / f"{stem}.txt", cam_to_world)
+    (folder / "calibration" / f"{stem}.txt").write_text(_calibration_text(intrinsics))
+
+
 def write_ace_split(scene: Scene, folder: Path) -> Path:
     """Write `scene` as an ACE split folder, atomically: nothing appears until complete.
 
-    File stems are the frame index so that sorted order equals scene order; depth is
-    written registered to the RGB image.
+    File stems start with the frame index so that sorted order equals scene order; depth
+    is written registered to the RGB image.
     """
-    folder = Path(folder)
-    if folder.exists():
-        raise FileExistsError(f"{folder}: already exists; choose a new output folder")
     if not scene.has_poses:
         raise DatasetError(f"{scene.root}: every frame needs a pose to be written as an ACE split")
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-    try:
-        for sub in ("rgb", "poses", "calibration") + (("depth",) if scene.has_depth else ()):
-            (staging / sub).mkdir()
+    with atomic_folder(folder) as staging:
+        make_split_folders(staging, scene.has_depth)
         digits = max(6, len(str(len(scene))))
         for i, frame in enumerate(scene.frames):
             stem = f"{i:0{digits}d}-{Path(frame.name.replace('/', '-')).stem}"
             shutil.copyfile(frame.image_path, staging / "rgb" / f"{stem}{frame.image_path.suffix}")
-            write_cam_to_world(staging / "poses" / f"{stem}.txt", frame.cam_to_world)
-            (staging / "calibration" / f"{stem}.txt").write_text(_calibration_text(frame.intrinsics))
+            write_frame_geometry(staging, stem, frame.cam_to_world, frame.intrinsics)
             if scene.has_depth:
                 write_depth_mm(staging / "depth" / f"{stem}.png", frame.load_depth_m())
-        os.replace(staging, folder)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    return folder
+    return Path(folder)

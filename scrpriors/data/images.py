@@ -1,4 +1,5 @@
 """Reading and writing images and 16-bit depth maps."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """One entry point that recognises a folder's format and selects frames from it."""
+
 from __future__ import annotations
 
 import logging
@@ -31,8 +32,7 @@ def select_frames(count: int, spec: str) -> list[int]:
     if match := re.fullmatch(r"range:(\d+):(\d+)", spec):
         return list(range(int(match.group(1)), min(int(match.group(2)), count)))
     raise ValueError(
-        f"unknown frame selection {spec!r}: use 'all', 'every:K[:OFFSET]', "
-        "'blocks:N:even|odd' or 'range:START:STOP'"
+        f"unknown frame selection {spec!r}: use 'all', 'every:K[:OFFSET]', 'blocks:N:even|odd' or 'range:START:STOP'"
     )
 
 

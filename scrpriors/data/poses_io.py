@@ -1,4 +1,5 @@
 """Reading small text files of matrices: poses and calibrations."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """Registering a depth map from a separate depth sensor onto the RGB image."""
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
@@ -11,9 +12,7 @@ if TYPE_CHECKING:
     from scrpriors.data.scene import DepthRegistration
 
 
-def register_depth(
-    depth_m: np.ndarray, registration: "DepthRegistration", rgb: Intrinsics
-) -> np.ndarray:
+def register_depth(depth_m: np.ndarray, registration: DepthRegistration, rgb: Intrinsics) -> np.ndarray:
     """Depth (metres, 0 = invalid) seen from the RGB camera, nearest surface per pixel.
 
     Pixel coordinates are pixel indices (principal point at W/2 means the centre pixel).
@@ -24,9 +23,7 @@ def register_depth(
     depth_k = registration.depth_intrinsics
     v, u = np.nonzero(depth_m > 0)
     z = depth_m[v, u].astype(np.float64)
-    points_n3 = np.stack(
-        [(u - depth_k.cx) / depth_k.fx * z, (v - depth_k.cy) / depth_k.fy * z, z], 1
-    )
+    points_n3 = np.stack([(u - depth_k.cx) / depth_k.fx * z, (v - depth_k.cy) / depth_k.fy * z, z], 1)
     depth_to_rgb = registration.depth_to_rgb
     points_rgb_n3 = points_n3 @ depth_to_rgb[:3, :3].T + depth_to_rgb[:3, 3]
     z_rgb = points_rgb_n3[:, 2]

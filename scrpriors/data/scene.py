@@ -1,4 +1,5 @@
 """The Scene and Frame types every reader produces and every stage consumes."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -78,5 +79,5 @@ class Scene:
     def has_depth(self) -> bool:
         return all(frame.depth is not None for frame in self.frames)
 
-    def subset(self, indices: list[int]) -> "Scene":
+    def subset(self, indices: list[int]) -> Scene:
         return Scene(self.root, tuple(self.frames[i] for i in indices))

@@ -5,6 +5,7 @@ principal point at the centre; the shipped poses and any depth belong to the dep
 (f = 585). RGB poses are depth poses @ inverse(d_to_rgb), and depth is registered onto the
 RGB image (../shared/data/README.md gives the calibration).
 """
+
 from __future__ import annotations
 
 import re

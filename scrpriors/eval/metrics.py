@@ -1,4 +1,5 @@
 """Relocalization accuracy: pose errors summarised as ACE reports them."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

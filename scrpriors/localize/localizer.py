@@ -1,4 +1,5 @@
 """`localize`: poses of query images against a map, with their errors when known."""
+
 from __future__ import annotations
 
 import logging
@@ -15,9 +16,15 @@ from scrpriors.eval.metrics import AccuracySummary, summarise
 from scrpriors.geometry import Intrinsics, pose_errors
 from scrpriors.localize.pose_file import pose_line, write_pose_file
 from scrpriors.localize.ransac import RansacConfig, estimate_pose
-from scrpriors.mapfile import SceneMap, load_map
+from scrpriors.mapfile import load_map
 from scrpriors.nets.encoder import Encoder, load_encoder
-from scrpriors.nets.image_input import crop_to_stride, feature_pixels, normalise, resize_to_short_side, to_gray
+from scrpriors.nets.image_input import (
+    crop_to_stride,
+    feature_pixels,
+    normalise,
+    resize_to_short_side,
+    to_gray,
+)
 from scrpriors.runtime import inference_context, resolve_device
 from scrpriors.settings import setting
 
@@ -55,44 +62,49 @@ class LocalizationResult:
         return 1000.0 * float(np.mean([q.seconds for q in self.queries]))
 
 
-def _encoder_for(scene_map: SceneMap, override: str | None) -> Encoder:
-    if override is None and scene_map.encoder is None:
-        raise ValueError("this map is a bare ACE head that records no encoder; pass --encoder FILE")
-    encoder, identity = load_encoder(override or scene_map.encoder.source)
-    if scene_map.encoder is not None and identity.sha256 != scene_map.encoder.sha256:
-        raise ValueError(
-            f"encoder {identity.source} is not the one this map was trained with "
-            f"({scene_map.encoder.source}); pass that encoder's file with --encoder"
-        )
-    return encoder
+class ScenePredictor:
+    """A map with its encoder: scene coordinates for any frame."""
 
+    def __init__(self, map_path: Path, encoder: str | None = None, device: str = "auto") -> None:
+        self.device = resolve_device(device)
+        self.scene_map = load_map(map_path)
+        self.scene_map.head.to(self.device).eval()
+        self.encoder = self._encoder(encoder).to(self.device, memory_format=torch.channels_last)
 
-def predict_scene_coordinates(
-    frame: Frame, encoder: Encoder, scene_map: SceneMap, device: torch.device
-) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
-    """(N, 2) pixels, (N, 3) world coordinates and the intrinsics of the resized image."""
-    gray, intrinsics = resize_to_short_side(to_gray(frame.load_rgb()), frame.intrinsics, scene_map.short_side)
-    gray = crop_to_stride(gray)
-    intrinsics = intrinsics.with_size(gray.shape[1], gray.shape[0])
-    with inference_context(device):
-        features = encoder(normalise(gray).to(device, memory_format=torch.channels_last))
-        coords_b3hw = scene_map.head.predict_map(features)
-    coords_n3 = coords_b3hw[0].float().reshape(3, -1).T.cpu().numpy()
-    return feature_pixels(*gray.shape), coords_n3, intrinsics
+    def _encoder(self, override: str | None) -> Encoder:
+        recorded = self.scene_map.encoder
+        if override is None and recorded is None:
+            raise ValueError("this map is a bare ACE head that records no encoder; pass --encoder FILE")
+        encoder, identity = load_encoder(override or recorded.source)
+        if recorded is not None and identity.sha256 != recorded.sha256:
+            raise ValueError(
+                f"encoder {identity.source} is not the one this map was trained with "
+                f"({recorded.source}); pass that encoder's file with --encoder"
+            )
+        return encoder
+
+    def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
+        """(N, 2) pixels, (N, 3) world coordinates, and the intrinsics of the resized image
+        those pixels refer to."""
+        gray, intrinsics = resize_to_short_side(to_gray(frame.load_rgb()), frame.intrinsics, self.scene_map.short_side)
+        gray = crop_to_stride(gray)
+        intrinsics = intrinsics.with_size(gray.shape[1], gray.shape[0])
+        with inference_context(self.device):
+            features = self.encoder(normalise(gray).to(self.device, memory_format=torch.channels_last))
+            coords_b3hw = self.scene_map.head.predict_map(features)
+        coords_n3 = coords_b3hw[0].float().reshape(3, -1).T.cpu().numpy()
+        return feature_pixels(*gray.shape), coords_n3, intrinsics
 
 
 def localize_scene(
     map_path: Path, scene: Scene, config: LocalizeConfig, poses_out: Path | None = None
 ) -> LocalizationResult:
     """Estimate every query's pose; write ACE's pose file to `poses_out` if given."""
-    device = resolve_device(config.device)
-    scene_map = load_map(map_path)
-    scene_map.head.to(device).eval()
-    encoder = _encoder_for(scene_map, config.encoder).to(device, memory_format=torch.channels_last)
+    predictor = ScenePredictor(map_path, config.encoder, config.device)
     results = []
     for frame in tqdm(scene.frames, desc="localize", unit="img", leave=False, disable=None):
         start = time.perf_counter()
-        pixels_n2, coords_n3, intrinsics = predict_scene_coordinates(frame, encoder, scene_map, device)
+        pixels_n2, coords_n3, intrinsics = predictor.predict(frame)
         estimate = estimate_pose(pixels_n2, coords_n3, intrinsics, config.ransac)
         seconds = time.perf_counter() - start
         errors = (float("nan"), float("nan"))
@@ -102,12 +114,12 @@ def localize_scene(
     summary = None
     if scene.has_poses:
         summary = summarise(
-            np.array([q.rotation_error_deg for q in results]), np.array([q.translation_error_m for q in results])
+            np.array([q.rotation_error_deg for q in results]),
+            np.array([q.translation_error_m for q in results]),
         )
     if poses_out is not None:
         lines = [
-            pose_line(q.name, q.cam_to_world, q.rotation_error_deg, q.translation_error_m, q.inliers)
-            for q in results
+            pose_line(q.name, q.cam_to_world, q.rotation_error_deg, q.translation_error_m, q.inliers) for q in results
         ]
         write_pose_file(poses_out, lines)
     return LocalizationResult(results, summary)

@@ -1,4 +1,5 @@
 """ACE's pose file: one line per query with the world-to-camera pose and its errors."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,8 +10,9 @@ from scrpriors.atomic import write_text_atomically
 from scrpriors.geometry import invert_pose, quaternion_to_rotation, rotation_to_quaternion
 
 
-def pose_line(name: str, cam_to_world: np.ndarray, rotation_error_deg: float, translation_error_m: float,
-              inliers: int) -> str:
+def pose_line(
+    name: str, cam_to_world: np.ndarray, rotation_error_deg: float, translation_error_m: float, inliers: int
+) -> str:
     """`name qw qx qy qz tx ty tz r_err t_err inliers`, pose world-to-camera; errors may be nan."""
     world_to_cam = invert_pose(cam_to_world)
     qw, qx, qy, qz = rotation_to_quaternion(world_to_cam[:3, :3])

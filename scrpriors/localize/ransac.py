@@ -3,6 +3,7 @@
 Both return a camera-to-world pose refined on its inliers, with the inlier count at
 the threshold, so either can serve `localize`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -79,7 +80,11 @@ def _reprojection_errors(
 
 
 def _hypotheses(
-    pixels_n2: np.ndarray, coords_n3: np.ndarray, k: np.ndarray, config: RansacConfig, rng: np.random.Generator
+    pixels_n2: np.ndarray,
+    coords_n3: np.ndarray,
+    k: np.ndarray,
+    config: RansacConfig,
+    rng: np.random.Generator,
 ) -> np.ndarray:
     """Up to `config.hypotheses` world-to-camera poses from P3P on random minimal sets,
     each kept only if all four of its points reproject within the threshold."""
@@ -91,7 +96,7 @@ def _hypotheses(
         count, rvecs, tvecs = cv2.solveP3P(
             coords_n3[sample[:3]], pixels_n2[sample[:3]], k, None, flags=cv2.SOLVEPNP_P3P
         )
-        for rvec, tvec in zip(rvecs[:count], tvecs[:count]):
+        for rvec, tvec in zip(rvecs[:count], tvecs[:count], strict=True):
             pose = _world_to_cam(cv2.Rodrigues(rvec)[0], tvec)
             errors = _reprojection_errors(pose[None], coords_n3[sample], pixels_n2[sample], k)[0]
             if np.all(errors < config.threshold_px):
@@ -122,8 +127,14 @@ def solve_dsac(
         rvec = cv2.Rodrigues(world_to_cam[:3, :3])[0]
         tvec = world_to_cam[:3, 3].copy()
         _, rvec, tvec = cv2.solvePnP(
-            coords_n3[inliers], pixels_n2[inliers], k, None, rvec, tvec,
-            useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE,
+            coords_n3[inliers],
+            pixels_n2[inliers],
+            k,
+            None,
+            rvec,
+            tvec,
+            useExtrinsicGuess=True,
+            flags=cv2.SOLVEPNP_ITERATIVE,
         )
         refined = _world_to_cam(cv2.Rodrigues(rvec)[0], tvec)
         refined_inliers = _reprojection_errors(refined[None], coords_n3, pixels_n2, k)[0] < config.threshold_px

@@ -1,4 +1,5 @@
 """ACE's mapping-image augmentation with the matching change of intrinsics and pose."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -46,13 +47,11 @@ def augment_view(
 
     theta = np.radians(rng.uniform(-config.aug_rotation_deg, config.aug_rotation_deg))
     c, s = np.cos(theta), np.sin(theta)
-    affine = np.array(
-        [[c, -s, k.cx - c * k.cx + s * k.cy], [s, c, k.cy - s * k.cx - c * k.cy]], dtype=np.float64
-    )
+    affine = np.array([[c, -s, k.cx - c * k.cx + s * k.cy], [s, c, k.cy - s * k.cx - c * k.cy]], dtype=np.float64)
     gray = cv2.warpAffine(gray, affine, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    valid = cv2.warpAffine(
-        np.ones(gray.shape, np.uint8), affine, size, flags=cv2.INTER_NEAREST, borderValue=0
-    ).astype(bool)
+    valid = cv2.warpAffine(np.ones(gray.shape, np.uint8), affine, size, flags=cv2.INTER_NEAREST, borderValue=0).astype(
+        bool
+    )
     if depth is not None:
         depth = cv2.warpAffine(depth, affine, size, flags=cv2.INTER_NEAREST, borderValue=0)
 

@@ -1,4 +1,5 @@
 """The batch every loss and prior sees: predictions with their geometry, kept together."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -43,11 +44,7 @@ class ScrBatch:
     def valid_b(self) -> torch.Tensor:
         """ACE's validity: in front of the camera, not absurdly far, reprojecting sensibly."""
         depth = self.depth_b
-        return (
-            (depth >= MIN_DEPTH)
-            & (depth <= MAX_DEPTH)
-            & (self.reprojection_error_b <= MAX_REPROJECTION_ERROR)
-        )
+        return (depth >= MIN_DEPTH) & (depth <= MAX_DEPTH) & (self.reprojection_error_b <= MAX_REPROJECTION_ERROR)
 
     def rays_cam_b3(self) -> torch.Tensor:
         """K^-1 [u, v, 1]: camera-frame ray of each sample's pixel at unit depth."""

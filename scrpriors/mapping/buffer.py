@@ -1,4 +1,5 @@
 """The training buffer: encoder features of augmented mapping images, with their geometry."""
+
 from __future__ import annotations
 
 import logging
@@ -11,9 +12,9 @@ from tqdm import tqdm
 
 from scrpriors.data.scene import Scene
 from scrpriors.geometry import invert_pose
-from scrpriors.mapping.augment import augment_view
+from scrpriors.mapping.augment import AugmentedView, augment_view
 from scrpriors.mapping.config import MappingConfig
-from scrpriors.nets.encoder import Encoder
+from scrpriors.nets.encoder import FEATURE_DIM, OUTPUT_STRIDE, Encoder
 from scrpriors.nets.image_input import feature_pixels, normalise, to_gray
 from scrpriors.runtime import inference_context
 
@@ -39,7 +40,7 @@ class TrainingBuffer:
     def __len__(self) -> int:
         return self.features_nc.shape[0]
 
-    def to(self, device: torch.device) -> "TrainingBuffer":
+    def to(self, device: torch.device) -> TrainingBuffer:
         moved = {f.name: getattr(self, f.name) for f in fields(self)}
         return TrainingBuffer(**{k: None if v is None else v.to(device) for k, v in moved.items()})
 
@@ -47,8 +48,26 @@ class TrainingBuffer:
         torch.save({f.name: getattr(self, f.name) for f in fields(self)}, path)
 
     @classmethod
-    def load(cls, path: Path) -> "TrainingBuffer":
+    def load(cls, path: Path) -> TrainingBuffer:
         return cls(**torch.load(path, map_location="cpu", weights_only=True))
+
+
+def _sample_view(
+    view: AugmentedView, encoder: Encoder, count: int, device: torch.device, rng: np.random.Generator
+) -> tuple[torch.Tensor, np.ndarray, np.ndarray | None] | None:
+    """`count` features drawn with replacement over the view's valid pixels: (count, 512)
+    features, (count, 2) pixels and (count,) depths; None if no pixel is valid."""
+    feature_map = encoder(normalise(view.gray_hw).to(device, memory_format=torch.channels_last))[0]
+    channels, rows, cols = feature_map.shape
+    pixels_f2 = feature_pixels(rows * OUTPUT_STRIDE, cols * OUTPUT_STRIDE)
+    u, v = pixels_f2[:, 0].astype(int), pixels_f2[:, 1].astype(int)
+    usable = np.flatnonzero(view.valid_hw[v, u])
+    if usable.size == 0:
+        return None
+    chosen = rng.choice(usable, size=count, replace=True)
+    features = feature_map.reshape(channels, -1)[:, torch.from_numpy(chosen).to(device)].T
+    depths = None if view.depth_hw is None else view.depth_hw[v[chosen], u[chosen]]
+    return features, pixels_f2[chosen], depths
 
 
 def build_buffer(
@@ -61,40 +80,37 @@ def build_buffer(
 ) -> TrainingBuffer:
     """Fill a buffer of `config.buffer_size` features, passing over the shuffled mapping
     images as often as needed, each time with a fresh augmentation."""
-    features, pixels, views, depths = [], [], [], []
+    size = config.buffer_size
+    features_nc = torch.empty((size, FEATURE_DIM), dtype=torch.float16)
+    pixels_n2 = torch.empty((size, 2))
+    view_n = torch.empty(size, dtype=torch.int64)
+    depth_n = torch.zeros(size) if use_depth else None
     world_to_cam, cam_to_world, calibration = [], [], []
     filled = 0
-    progress = tqdm(total=config.buffer_size, desc="buffer", unit="feat", unit_scale=True, leave=False, disable=None)
+    progress = tqdm(total=size, desc="buffer", unit="feat", unit_scale=True, leave=False, disable=None)
     with inference_context(device):
-        while filled < config.buffer_size:
+        while filled < size:
             for frame_index in rng.permutation(len(scene)):
                 frame = scene.frames[frame_index]
                 depth = frame.load_depth_m() if use_depth else None
-                view = augment_view(
-                    to_gray(frame.load_rgb()), depth, frame.intrinsics, frame.cam_to_world, config, rng
-                )
-                image = normalise(view.gray_hw).to(device, memory_format=torch.channels_last)
-                feature_map = encoder(image)[0]
-                _, rows, cols = feature_map.shape
-                pixels_f2 = feature_pixels(rows * 8, cols * 8)
-                u, v = pixels_f2[:, 0].astype(int), pixels_f2[:, 1].astype(int)
-                usable = np.flatnonzero(view.valid_hw[v, u])
-                if usable.size == 0:
+                view = augment_view(to_gray(frame.load_rgb()), depth, frame.intrinsics, frame.cam_to_world, config, rng)
+                take = min(config.samples_per_image, size - filled)
+                sample = _sample_view(view, encoder, take, device, rng)
+                if sample is None:
                     continue
-                take = min(config.samples_per_image, config.buffer_size - filled)
-                chosen = rng.choice(usable, size=take, replace=True)
-                flat = feature_map.reshape(feature_map.shape[0], -1)
-                features.append(flat[:, torch.from_numpy(chosen).to(device)].T.half().cpu())
-                pixels.append(torch.from_numpy(pixels_f2[chosen]))
-                views.append(torch.full((take,), len(world_to_cam), dtype=torch.int64))
-                if depth is not None:
-                    depths.append(torch.from_numpy(view.depth_hw[v[chosen], u[chosen]].astype(np.float32)))
+                features, pixels, depths = sample
+                rows = slice(filled, filled + take)
+                features_nc[rows] = features.half().cpu()
+                pixels_n2[rows] = torch.from_numpy(pixels)
+                view_n[rows] = len(world_to_cam)
+                if depth_n is not None:
+                    depth_n[rows] = torch.from_numpy(depths.astype(np.float32))
                 world_to_cam.append(invert_pose(view.cam_to_world)[:3])
                 cam_to_world.append(view.cam_to_world[:3])
                 calibration.append(view.intrinsics.matrix)
                 filled += take
                 progress.update(take)
-                if filled >= config.buffer_size:
+                if filled >= size:
                     break
     progress.close()
     logger.info("buffer: %d features from %d augmented views", filled, len(world_to_cam))
@@ -103,11 +119,5 @@ def build_buffer(
         return torch.from_numpy(np.stack(matrices)).float()
 
     return TrainingBuffer(
-        features_nc=torch.cat(features),
-        pixels_n2=torch.cat(pixels),
-        view_n=torch.cat(views),
-        measured_depth_n=torch.cat(depths) if use_depth else None,
-        world_to_cam_m34=stack(world_to_cam),
-        cam_to_world_m34=stack(cam_to_world),
-        calibration_m33=stack(calibration),
+        features_nc, pixels_n2, view_n, depth_n, stack(world_to_cam), stack(cam_to_world), stack(calibration)
     )

@@ -1,4 +1,5 @@
 """Mapping settings: one dataclass holds every default; presets override a few."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace

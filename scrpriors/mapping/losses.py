@@ -1,4 +1,5 @@
 """ACE's reprojection loss and the two loss structures of the paper."""
+
 from __future__ import annotations
 
 import math

@@ -4,6 +4,7 @@ A prior maps a batch to a scalar loss term, already weighted. A prior may also c
 samples that it supervises on its own (the DSAC* RGB-D loss does), which the loss
 structure then leaves out of its reprojection and initialisation terms.
 """
+
 from __future__ import annotations
 
 import math
@@ -95,8 +96,11 @@ class RGBDLaplacePrior(Prior):
 class DSACRGBDPrior(Prior):
     """DSAC*'s RGB-D loss: Euclidean distance to the depth-derived scene coordinate.
 
-    It claims every sample with measured depth that is invalid or farther than 10 cm from
-    its target; the others keep the reprojection error.
+    Samples with measured depth that are invalid or farther than 10 cm from their target
+    are supervised by that distance; the others keep the reprojection error. Samples
+    without measured depth are claimed and left unsupervised, as DSAC* ignores pixels
+    without a target: their reprojection errors, in pixels, would otherwise swamp the
+    metric distances under Adam's normalisation.
     """
 
     needs_depth = True
@@ -105,13 +109,15 @@ class DSACRGBDPrior(Prior):
         target_cam_b3 = batch.rays_cam_b3() * batch.measured_depth_b[:, None]
         return (batch.coords_cam_b3 - target_cam_b3).norm(dim=1)
 
-    def claimed_b(self, batch: ScrBatch) -> torch.Tensor:
+    def _supervised_b(self, batch: ScrBatch) -> torch.Tensor:
         far = self._distance_b(batch).detach() > DSAC_RGBD_INLIER_DISTANCE
         return (batch.measured_depth_b > 0) & (far | ~batch.valid_b)
 
+    def claimed_b(self, batch: ScrBatch) -> torch.Tensor:
+        return self._supervised_b(batch) | (batch.measured_depth_b <= 0)
+
     def loss(self, batch: ScrBatch) -> torch.Tensor:
-        claimed = self.claimed_b(batch)
-        return self._distance_b(batch)[claimed].sum() / batch.size
+        return self._distance_b(batch)[self._supervised_b(batch)].sum() / batch.size
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
 """`map`: train a regression head on a scene's posed images, resumably."""
+
 from __future__ import annotations
 
 import hashlib
@@ -16,12 +17,12 @@ from tqdm import tqdm
 from scrpriors.atomic import write_atomically
 from scrpriors.data.scene import DatasetError, Scene
 from scrpriors.mapfile import save_map
-from scrpriors.mapping.batch import make_batch
+from scrpriors.mapping.batch import ScrBatch, make_batch
 from scrpriors.mapping.buffer import TrainingBuffer, build_buffer
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
 from scrpriors.mapping.priors import PRIORS, Prior, build_prior
-from scrpriors.nets.encoder import load_encoder
+from scrpriors.nets.encoder import EncoderIdentity, load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.priors.depth_prior import load_depth_prior
 from scrpriors.runtime import autocast, resolve_device
@@ -107,6 +108,79 @@ class _Checkpoints:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
+def _buffer(
+    checkpoints: _Checkpoints, scene: Scene, config: MappingConfig, use_depth: bool, device: torch.device
+) -> tuple[TrainingBuffer, EncoderIdentity, float]:
+    """The saved buffer of an interrupted run, or a new one; and the seconds spent building it."""
+    encoder, identity = load_encoder(config.encoder)
+    if checkpoints.buffer_path.is_file():
+        logger.info("resuming with the saved buffer in %s", checkpoints.folder)
+        return TrainingBuffer.load(checkpoints.buffer_path), identity, 0.0
+    start = time.perf_counter()
+    encoder = encoder.to(device, memory_format=torch.channels_last)
+    buffer = build_buffer(scene, encoder, config, use_depth, device, np.random.default_rng(config.seed))
+    write_atomically(checkpoints.buffer_path, buffer.save)
+    return buffer, identity, time.perf_counter() - start
+
+
+class _Optimisation:
+    """The head with its optimizer, schedule and loss scaler, saved and restored together."""
+
+    def __init__(self, head: Head, config: MappingConfig, device: torch.device) -> None:
+        self.head = head
+        self.optimizer = torch.optim.AdamW(head.parameters(), lr=config.max_lr / 25)
+        self.schedule = torch.optim.lr_scheduler.OneCycleLR(
+            self.optimizer, config.max_lr, total_steps=config.iterations
+        )
+        self.scaler = torch.amp.GradScaler(enabled=device.type == "cuda")
+
+    def step(self, loss: torch.Tensor) -> None:
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.schedule.step()
+
+    def state(self, iteration: int) -> dict:
+        parts = ("head", "optimizer", "schedule", "scaler")
+        return {"iteration": iteration} | {name: getattr(self, name).state_dict() for name in parts}
+
+    def restore(self, state: dict) -> int:
+        for name in ("head", "optimizer", "schedule", "scaler"):
+            getattr(self, name).load_state_dict(state[name])
+        return state["iteration"]
+
+
+def _batch(
+    buffer: TrainingBuffer,
+    index: torch.Tensor,
+    head: Head,
+    device: torch.device,
+    iteration: int,
+    total_iterations: int,
+) -> ScrBatch:
+    view = buffer.view_n[index]
+    with autocast(device):
+        coords_world_b3 = head(buffer.features_nc[index].float())
+    return make_batch(
+        coords_world_b3.float(),
+        buffer.world_to_cam_m34[view],
+        buffer.cam_to_world_m34[view],
+        buffer.calibration_m33[view],
+        buffer.pixels_n2[index],
+        None if buffer.measured_depth_n is None else buffer.measured_depth_n[index],
+        iteration,
+        total_iterations,
+    )
+
+
+def _epoch_order(length: int, seed: int, epoch: int, device: torch.device) -> torch.Tensor:
+    """The buffer's shuffle for one epoch, a function of (seed, epoch) alone so that a
+    resumed run sees the batches an uninterrupted one would."""
+    generator = torch.Generator().manual_seed(seed * 100_003 + epoch)
+    return torch.randperm(length, generator=generator).to(device)
+
+
 def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingResult:
     """Train a head on `scene` and write it to `map_path`; resume if a run was interrupted."""
     map_path = Path(map_path)
@@ -114,86 +188,38 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     _check_scene(scene, prior)
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
-    encoder, encoder_identity = load_encoder(config.encoder)
     checkpoints = _Checkpoints(map_path, _fingerprint(scene, config))
-    encoder = encoder.to(device, memory_format=torch.channels_last)
     use_depth = prior is not None and prior.needs_depth
-    start = time.perf_counter()
-    if checkpoints.buffer_path.is_file():
-        buffer = TrainingBuffer.load(checkpoints.buffer_path)
-        buffer_seconds = 0.0
-        logger.info("resuming with the saved buffer in %s", checkpoints.folder)
-    else:
-        buffer = build_buffer(scene, encoder, config, use_depth, device, rng)
-        write_atomically(checkpoints.buffer_path, buffer.save)
-        buffer_seconds = time.perf_counter() - start
-    del encoder
+    buffer, encoder_identity, buffer_seconds = _buffer(checkpoints, scene, config, use_depth, device)
     buffer = buffer.to(device)
 
     centres = np.stack([frame.cam_to_world[:3, 3] for frame in scene.frames])
     head = Head(torch.from_numpy(centres.mean(0)).float(), config.num_head_blocks).to(device)
-    optimizer = torch.optim.AdamW(head.parameters(), lr=config.max_lr / 25)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, config.max_lr, total_steps=config.iterations)
-    scaler = torch.amp.GradScaler(enabled=device.type == "cuda")
-    iteration = 0
+    optimisation = _Optimisation(head, config, device)
     state = checkpoints.load_state()
-    if state is not None:
-        head.load_state_dict(state["head"])
-        optimizer.load_state_dict(state["optimizer"])
-        schedule.load_state_dict(state["schedule"])
-        scaler.load_state_dict(state["scaler"])
-        iteration = state["iteration"]
+    iteration = resumed_from = optimisation.restore(state) if state is not None else 0
+    if resumed_from:
         logger.info("resuming mapping at iteration %d of %d", iteration, config.iterations)
-    resumed_from = iteration
 
     batches_per_epoch = max(len(buffer) // config.batch_size, 1)
-    permutation, permutation_epoch = None, -1
-    last_checkpoint = time.perf_counter()
+    order, order_epoch = None, -1
+    last_checkpoint = train_start = time.perf_counter()
     loss_value = float("nan")
-    train_start = time.perf_counter()
     progress = tqdm(total=config.iterations, initial=iteration, desc="mapping", unit="it", leave=False, disable=None)
     while iteration < config.iterations:
         epoch, position = divmod(iteration, batches_per_epoch)
-        if epoch != permutation_epoch:
-            generator = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
-            permutation = torch.randperm(len(buffer), generator=generator).to(device)
-            permutation_epoch = epoch
-        index = permutation[position * config.batch_size : (position + 1) * config.batch_size]
-        view = buffer.view_n[index]
-        with autocast(device):
-            coords_world_b3 = head(buffer.features_nc[index].float())
-        batch = make_batch(
-            coords_world_b3.float(),
-            buffer.world_to_cam_m34[view],
-            buffer.cam_to_world_m34[view],
-            buffer.calibration_m33[view],
-            buffer.pixels_n2[index],
-            None if buffer.measured_depth_n is None else buffer.measured_depth_n[index],
-            iteration,
-            config.iterations,
-        )
-        loss = mapping_loss(batch, structure, prior)
-        optimizer.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        scaler.step(optimizer)
-        scaler.update()
-        schedule.step()
+        if epoch != order_epoch:
+            order, order_epoch = _epoch_order(len(buffer), config.seed, epoch, device), epoch
+        index = order[position * config.batch_size : (position + 1) * config.batch_size]
+        loss = mapping_loss(_batch(buffer, index, head, device, iteration, config.iterations), structure, prior)
+        optimisation.step(loss)
         iteration += 1
         progress.update(1)
         if iteration % 100 == 0:
             loss_value = float(loss.detach())
             progress.set_postfix(loss=f"{loss_value:.2f}")
         if time.perf_counter() - last_checkpoint > config.checkpoint_seconds:
-            checkpoints.save_state(
-                {
-                    "head": head.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "schedule": schedule.state_dict(),
-                    "scaler": scaler.state_dict(),
-                    "iteration": iteration,
-                }
-            )
+            checkpoints.save_state(optimisation.state(iteration))
             last_checkpoint = time.perf_counter()
     progress.close()
     training_seconds = time.perf_counter() - train_start
@@ -201,5 +227,11 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     checkpoints.remove()
     logger.info("map written to %s (%d iterations, %.0f s training)", map_path, iteration, training_seconds)
     return MappingResult(
-        map_path, iteration, buffer_seconds, training_seconds, loss_value, encoder_identity.source, resumed_from
+        map_path,
+        iteration,
+        buffer_seconds,
+        training_seconds,
+        loss_value,
+        encoder_identity.source,
+        resumed_from,
     )

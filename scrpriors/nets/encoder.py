@@ -3,6 +3,7 @@
 Parameter names and shapes equal those of ACE's `ace_encoder_pretrained.pt`, so that file
 loads unchanged.
 """
+
 from __future__ import annotations
 
 import hashlib

@@ -4,6 +4,7 @@ Parameters keep the official names and 1x1-convolution shapes (out, in, 1, 1), s
 saved by ACE load unchanged, but the head runs on flat (N, C) features with `F.linear`,
 which is several times faster than 1x1 convolutions on the CPU.
 """
+
 from __future__ import annotations
 
 import math
@@ -44,9 +45,7 @@ class Head(nn.Module):
         super().__init__()
         self.num_head_blocks = num_head_blocks
         self.homogeneous = homogeneous
-        self.head_skip = (
-            nn.Identity() if in_channels == HEAD_WIDTH else PointwiseLinear(in_channels, HEAD_WIDTH)
-        )
+        self.head_skip = nn.Identity() if in_channels == HEAD_WIDTH else PointwiseLinear(in_channels, HEAD_WIDTH)
         self.res3_conv1 = PointwiseLinear(in_channels, HEAD_WIDTH)
         self.res3_conv2 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
         self.res3_conv3 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
@@ -99,7 +98,7 @@ class Head(nn.Module):
         return self(flat).view(b, h, w, 3).permute(0, 3, 1, 2)
 
     @classmethod
-    def from_state_dict(cls, state: dict[str, torch.Tensor]) -> "Head":
+    def from_state_dict(cls, state: dict[str, torch.Tensor]) -> Head:
         """A head whose architecture is read off the keys, as ACE infers it."""
         blocks = sum(1 for key in state if re.fullmatch(r"\d+c0\.weight", key))
         homogeneous = state["fc3.weight"].shape[0] == 4

@@ -1,4 +1,5 @@
 """Turning an RGB image into the encoder's input, as ACE prepares it."""
+
 from __future__ import annotations
 
 import cv2

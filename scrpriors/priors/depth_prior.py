@@ -1,4 +1,5 @@
 """A Laplace distribution over camera depth, fitted by maximum likelihood to depth maps."""
+
 from __future__ import annotations
 
 import json
@@ -38,9 +39,7 @@ def fit_depth_prior(scenes: list[Scene], max_frames: int = 100, seed: int = 0) -
     """Fit to the valid depths of up to `max_frames` random frames drawn from `scenes`."""
     frames = [frame for scene in scenes for frame in scene.frames if frame.depth is not None]
     if not frames:
-        raise ValueError(
-            "none of the given scenes has depth maps; fit-depth-prior needs RGB-D scenes"
-        )
+        raise ValueError("none of the given scenes has depth maps; fit-depth-prior needs RGB-D scenes")
     rng = np.random.default_rng(seed)
     chosen = rng.choice(len(frames), size=min(max_frames, len(frames)), replace=False)
     depths = []
@@ -62,7 +61,9 @@ def load_depth_prior(path: Path) -> LaplaceDepthPrior:
     try:
         payload = json.loads(path.read_text())
     except FileNotFoundError as error:
-        raise FileNotFoundError(f"{path}: depth prior file not found; make one with `scrpriors fit-depth-prior`") from error
+        raise FileNotFoundError(
+            f"{path}: depth prior file not found; make one with `scrpriors fit-depth-prior`"
+        ) from error
     except json.JSONDecodeError as error:
         raise ValueError(f"{path}: not a depth prior file ({error})") from error
     if payload.get("format") != FORMAT:

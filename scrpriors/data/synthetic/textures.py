@@ -1,0 +1,127 @@
+"""Surface materials: photographs shipped by scikit-image and procedural ones."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+TEXTURE_SIZE = 256
+PHOTOS = (
+    "astronaut",
+    "brick",
+    "camera",
+    "chelsea",
+    "clock",
+    "coffee",
+    "coins",
+    "grass",
+    "gravel",
+    "horse",
+    "hubble_deep_field",
+    "immunohistochemistry",
+    "moon",
+    "page",
+    "rocket",
+    "text",
+    "retina",
+    "stereo_motorcycle",
+)
+"""scikit-image sample images that ship inside the package (no download)."""
+
+
+@dataclass(frozen=True)
+class Material:
+    texture: np.ndarray
+    """(S, S, 3) float32 RGB in [0, 1], tiled over the surface."""
+    tile_m: float
+    """Metres covered by one tile of the texture."""
+    name: str
+
+
+def _as_rgb(image: np.ndarray) -> np.ndarray:
+    image = np.asarray(image, dtype=np.float32)
+    if image.max() > 1.0:
+        image = image / 255.0
+    if image.ndim == 2:
+        image = np.repeat(image[..., None], 3, axis=2)
+    return image[..., :3]
+
+
+def photo(name: str, rng: np.random.Generator) -> np.ndarray:
+    """A random square crop of a scikit-image sample photograph."""
+    import skimage.data
+
+    loaded = getattr(skimage.data, name)()
+    image = _as_rgb(loaded[0] if isinstance(loaded, tuple) else loaded)
+    side = min(image.shape[:2])
+    y = rng.integers(0, image.shape[0] - side + 1)
+    x = rng.integers(0, image.shape[1] - side + 1)
+    return cv2.resize(image[y : y + side, x : x + side], (TEXTURE_SIZE, TEXTURE_SIZE), interpolation=cv2.INTER_AREA)
+
+
+def _smooth_noise(rng: np.random.Generator, octaves: int = 4) -> np.ndarray:
+    """Tileable fractal value noise in [0, 1]."""
+    total = np.zeros((TEXTURE_SIZE, TEXTURE_SIZE), np.float32)
+    for octave in range(octaves):
+        cells = 4 * 2**octave
+        grid = rng.random((cells, cells)).astype(np.float32)
+        tiled = np.tile(grid, (3, 3))
+        up = cv2.resize(tiled, (3 * TEXTURE_SIZE, 3 * TEXTURE_SIZE), interpolation=cv2.INTER_CUBIC)
+        total += up[TEXTURE_SIZE : 2 * TEXTURE_SIZE, TEXTURE_SIZE : 2 * TEXTURE_SIZE] / 2**octave
+    total -= total.min()
+    return total / max(total.max(), 1e-6)
+
+
+def _tint(gray: np.ndarray, colour: np.ndarray) -> np.ndarray:
+    return np.clip(gray[..., None] * colour[None, None, :], 0.0, 1.0).astype(np.float32)
+
+
+def wood(rng: np.random.Generator) -> np.ndarray:
+    y, x = np.mgrid[0:TEXTURE_SIZE, 0:TEXTURE_SIZE] / TEXTURE_SIZE
+    rings = np.sin(2 * np.pi * (rng.integers(6, 14) * (y + 0.15 * _smooth_noise(rng))) + 3 * x)
+    grain = 0.6 + 0.25 * rings + 0.15 * _smooth_noise(rng, 6)
+    return _tint(grain, np.array([0.75, 0.5, 0.3]) * rng.uniform(0.7, 1.2))
+
+
+def tiles(rng: np.random.Generator) -> np.ndarray:
+    count = int(rng.integers(2, 6))
+    y, x = np.mgrid[0:TEXTURE_SIZE, 0:TEXTURE_SIZE] * count / TEXTURE_SIZE
+    grout = (np.minimum(x % 1, y % 1) < 0.06).astype(np.float32)
+    cell = (np.floor(x) + np.floor(y) * count).astype(int) % 7
+    shades = 0.65 + 0.35 * rng.random(7)
+    base = shades[cell] * (0.9 + 0.1 * _smooth_noise(rng, 5))
+    return _tint(base * (1 - grout) + 0.3 * grout, rng.uniform(0.5, 1.0, 3))
+
+
+def plaster(rng: np.random.Generator) -> np.ndarray:
+    return _tint(0.8 + 0.2 * _smooth_noise(rng, 6), rng.uniform(0.6, 1.0, 3))
+
+
+def noise(rng: np.random.Generator) -> np.ndarray:
+    return np.stack([_smooth_noise(rng, 5) for _ in range(3)], axis=2)
+
+
+def checker(rng: np.random.Generator) -> np.ndarray:
+    count = int(rng.integers(4, 9))
+    y, x = np.mgrid[0:TEXTURE_SIZE, 0:TEXTURE_SIZE] * count // TEXTURE_SIZE
+    pattern = ((x + y) % 2).astype(np.float32) * 0.7 + 0.15
+    return _tint(pattern, rng.uniform(0.6, 1.0, 3))
+
+
+def flat(rng: np.random.Generator) -> np.ndarray:
+    colour = rng.uniform(0.5, 0.95, 3).astype(np.float32)
+    return np.broadcast_to(colour, (TEXTURE_SIZE, TEXTURE_SIZE, 3)).copy()
+
+
+PROCEDURAL = {"wood": wood, "tiles": tiles, "plaster": plaster, "noise": noise}
+
+
+def random_material(rng: np.random.Generator, kinds: tuple[str, ...], photo_share: float = 0.4) -> Material:
+    """A photograph (with probability `photo_share`) or one of the procedural `kinds`."""
+    if rng.random() < photo_share:
+        name = PHOTOS[rng.integers(len(PHOTOS))]
+        return Material(photo(name, rng), float(rng.uniform(0.4, 1.5)), f"photo:{name}")
+    kind = kinds[rng.integers(len(kinds))]
+    return Material(PROCEDURAL[kind](rng), float(rng.uniform(0.3, 1.2)), kind)

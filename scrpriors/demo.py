@@ -1,0 +1,132 @@
+"""`demo`: a procedural room mapped with and without a prior, relocalized, reported."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from scrpriors.atomic import write_text_atomically
+from scrpriors.data import load_scene
+from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
+from scrpriors.eval import figures
+from scrpriors.eval.metrics import THRESHOLDS, threshold_label
+from scrpriors.eval.scene_coordinates import camera_depth, measured_coordinates
+from scrpriors.localize.localizer import LocalizationResult, LocalizeConfig, ScenePredictor, localize_scene
+from scrpriors.mapping.config import config_from_preset
+from scrpriors.mapping.trainer import map_scene
+from scrpriors.settings import setting
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What `demo` generates, maps and reports."""
+
+    seed: int = setting(0, "room to generate (the fixed default makes the demo reproducible)")
+    mapping_frames: int = setting(150, "frames of the mapping trajectory")
+    query_frames: int = setting(60, "frames of the query trajectory")
+    prior: str = setting("laplace-wd", "prior of the second map (the first has none)")
+    iterations: int = setting(2000, "mapping iterations per map")
+    buffer_size: int = setting(256_000, "training buffer features per map")
+
+
+@dataclass
+class MethodRun:
+    name: str
+    map_path: Path
+    map_seconds: float
+    located: LocalizationResult
+
+
+def _map_and_localize(name: str, prior: str, scene_folder: Path, out: Path, config: DemoConfig) -> MethodRun:
+    mapping = load_scene(scene_folder / "train")
+    queries = load_scene(scene_folder / "test")
+    map_path = out / "maps" / f"{prior}.map.pt"
+    mapping_config = config_from_preset(
+        "cpu", prior=prior, iterations=config.iterations, buffer_size=config.buffer_size, seed=config.seed
+    )
+    timing = map_path.with_suffix(".seconds.txt")
+    if not map_path.exists():
+        print(f"mapping {len(mapping)} frames with prior {prior} ...", flush=True)
+        start = time.perf_counter()
+        map_scene(mapping, map_path, mapping_config)
+        write_text_atomically(timing, f"{time.perf_counter() - start:.1f}\n")
+    seconds = float(timing.read_text()) if timing.is_file() else float("nan")
+    located = localize_scene(map_path, queries, LocalizeConfig(), out / "poses" / f"{prior}.txt")
+    return MethodRun(name, map_path, seconds, located)
+
+
+def _cloud(predictor: ScenePredictor, frames) -> tuple[np.ndarray, np.ndarray]:
+    points, errors = [], []
+    for frame in frames:
+        pixels, coords, intrinsics = predictor.predict(frame)
+        measured, valid = measured_coordinates(frame, pixels, intrinsics)
+        points.append(coords[valid])
+        errors.append(np.linalg.norm(coords[valid] - measured[valid], axis=1))
+    return np.concatenate(points), np.concatenate(errors)
+
+
+def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str], config: DemoConfig) -> str:
+    labels = [threshold_label(m, d) for m, d in THRESHOLDS]
+    lines = [
+        "# scrpriors demo",
+        "",
+        f"A procedural room (seed {config.seed}, `{scene_folder.name}/scene.txt`), {config.mapping_frames} mapping "
+        f"and {config.query_frames} query frames on separate trajectories, mapped with the `cpu` preset at "
+        f"{config.iterations} iterations, relocalized with RANSAC + PnP at 10 px.",
+        "",
+        "| map | " + " | ".join(labels) + " | median cm / deg | mapping s | reloc ms/frame |",
+        "|---" * (len(labels) + 4) + "|",
+    ]
+    for run in runs:
+        s = run.located.summary
+        cells = [f"{s.percent_within[label]:.1f}" for label in labels]
+        cells += [f"{100 * s.median_translation_m:.1f} / {s.median_rotation_deg:.2f}"]
+        cells += [f"{run.map_seconds:.0f}", f"{run.located.ms_per_frame:.0f}"]
+        lines.append(f"| {run.name} | " + " | ".join(cells) + " |")
+    lines += ["", "Mapping seconds include building the training buffer.", ""]
+    lines += [f"![{name}]({name})" for name in figure_names]
+    return "\n".join(lines) + "\n"
+
+
+def run_demo(out: Path, config: DemoConfig) -> Path:
+    """Write the demo's report folder; return the summary's path. Reuses what exists."""
+    out = Path(out)
+    scene_folder = out / "scene"
+    if not scene_folder.exists():
+        print(f"rendering room {config.seed} ...", flush=True)
+        synth = SynthConfig(mapping_frames=config.mapping_frames, query_frames=config.query_frames)
+        synthesize_scene(config.seed, scene_folder, synth)
+    runs = [
+        _map_and_localize("no prior", "none", scene_folder, out, config),
+        _map_and_localize(config.prior, config.prior, scene_folder, out, config),
+    ]
+    mapping = load_scene(scene_folder / "train")
+    queries = load_scene(scene_folder / "test")
+    figure_names = ["error_cdf.png", "trajectories.png", "point_clouds.png", "frame_depth.png"]
+    figures.error_cdf(
+        out / figure_names[0],
+        {r.name: np.array([q.translation_error_m * 100 for q in r.located.queries]) for r in runs},
+    )
+    figures.trajectories(
+        out / figure_names[1],
+        np.array([f.cam_to_world[:3, 3] for f in mapping.frames]),
+        np.array([f.cam_to_world[:3, 3] for f in queries.frames]),
+        {r.name: np.array([q.cam_to_world[:3, 3] for q in r.located.queries]) for r in runs},
+    )
+    predictors = {r.name: ScenePredictor(r.map_path) for r in runs}
+    sample = mapping.frames[:: max(len(mapping) // 15, 1)]
+    figures.point_cloud_errors(out / figure_names[2], {n: _cloud(p, sample) for n, p in predictors.items()})
+    frame = queries.frames[0]
+    depths = {"measured depth": frame.load_depth_m()}
+    for name, predictor in predictors.items():
+        pixels, coords, intrinsics = predictor.predict(frame)
+        rows, cols = intrinsics.height // 8, intrinsics.width // 8
+        depths[f"predicted ({name})"] = camera_depth(coords, frame.cam_to_world).reshape(rows, cols)
+    figures.frame_and_depth(out / figure_names[3], frame.load_rgb(), depths)
+    return write_text_atomically(out / "summary.md", _summary(runs, scene_folder, figure_names, config))

@@ -1,0 +1,29 @@
+"""Comparing predicted scene coordinates with the geometry measured by depth."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scrpriors.data.scene import Frame
+from scrpriors.geometry import Intrinsics, invert_pose
+
+
+def camera_depth(coords_world_n3: np.ndarray, cam_to_world: np.ndarray) -> np.ndarray:
+    """(N,) z of world points in the camera."""
+    world_to_cam = invert_pose(cam_to_world)
+    return coords_world_n3 @ world_to_cam[2, :3] + world_to_cam[2, 3]
+
+
+def measured_coordinates(frame: Frame, pixels_n2: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """World points that the frame's depth map measures at `pixels_n2` (given in the
+    image of `intrinsics`, possibly resized), and a mask of pixels with valid depth."""
+    depth = frame.load_depth_m()
+    original = frame.intrinsics
+    u = pixels_n2[:, 0] * original.width / intrinsics.width
+    v = pixels_n2[:, 1] * original.height / intrinsics.height
+    rows = np.clip(np.round(v).astype(int), 0, depth.shape[0] - 1)
+    cols = np.clip(np.round(u).astype(int), 0, depth.shape[1] - 1)
+    z = depth[rows, cols]
+    points_cam = np.stack([(u - original.cx) / original.fx * z, (v - original.cy) / original.fy * z, z], 1)
+    world = points_cam @ frame.cam_to_world[:3, :3].T + frame.cam_to_world[:3, 3]
+    return world, z > 0
