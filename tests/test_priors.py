@@ -68,17 +68,17 @@ def test_rgbd_laplace_ignores_pixels_without_measured_depth():
     assert coords.grad[1].abs().sum() == 0
 
 
-def test_dsac_rgbd_supervises_far_points_and_ignores_points_without_depth():
+def test_dsac_rgbd_claims_far_points_with_depth_only():
     prior = DSACRGBDPrior(1.0)
     near, _ = batch_at_depths(torch.tensor([2.0, 2.05]), measured=torch.tensor([2.0, 2.0]))
     assert prior.claimed_b(near).tolist() == [False, False]
     assert float(prior(near)) == 0.0
     mixed, coords = batch_at_depths(torch.tensor([2.5, 2.0, 3.0]), measured=torch.tensor([2.0, 2.0, 0.0]))
-    assert prior.claimed_b(mixed).tolist() == [True, False, True]
+    assert prior.claimed_b(mixed).tolist() == [True, False, False]
     value = prior(mixed)
     assert float(value) == pytest.approx(0.5 / 3, rel=1e-5)
     value.backward()
-    assert coords.grad[2].abs().sum() == 0, "no target, no gradient"
+    assert coords.grad[2].abs().sum() == 0, "no depth, no distance term"
 
 
 def test_dynamic_tanh_threshold_schedule():

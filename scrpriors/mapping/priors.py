@@ -96,11 +96,9 @@ class RGBDLaplacePrior(Prior):
 class DSACRGBDPrior(Prior):
     """DSAC*'s RGB-D loss: Euclidean distance to the depth-derived scene coordinate.
 
-    Samples with measured depth that are invalid or farther than 10 cm from their target
-    are supervised by that distance; the others keep the reprojection error. Samples
-    without measured depth are claimed and left unsupervised, as DSAC* ignores pixels
-    without a target: their reprojection errors, in pixels, would otherwise swamp the
-    metric distances under Adam's normalisation.
+    It claims every sample with measured depth that is invalid or farther than 10 cm from
+    its target; the others (near ones, and those without depth) keep the loss structure's
+    reprojection or initialisation terms.
     """
 
     needs_depth = True
@@ -109,15 +107,12 @@ class DSACRGBDPrior(Prior):
         target_cam_b3 = batch.rays_cam_b3() * batch.measured_depth_b[:, None]
         return (batch.coords_cam_b3 - target_cam_b3).norm(dim=1)
 
-    def _supervised_b(self, batch: ScrBatch) -> torch.Tensor:
+    def claimed_b(self, batch: ScrBatch) -> torch.Tensor:
         far = self._distance_b(batch).detach() > DSAC_RGBD_INLIER_DISTANCE
         return (batch.measured_depth_b > 0) & (far | ~batch.valid_b)
 
-    def claimed_b(self, batch: ScrBatch) -> torch.Tensor:
-        return self._supervised_b(batch) | (batch.measured_depth_b <= 0)
-
     def loss(self, batch: ScrBatch) -> torch.Tensor:
-        return self._distance_b(batch)[self._supervised_b(batch)].sum() / batch.size
+        return self._distance_b(batch)[self.claimed_b(batch)].sum() / batch.size
 
 
 @dataclass(frozen=True)
