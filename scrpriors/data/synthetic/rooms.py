@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from scrpriors.data.synthetic.textures import Material, checker, flat, random_material
+from scrpriors.data.synthetic.textures import Material, checker, flat, picture, random_material
 
 VARIANTS = ("textured", "textureless", "repeated")
 """'textureless': plain walls and floor; 'repeated': the same pattern on every surface."""
@@ -70,6 +70,24 @@ def _walls(room: Room, polygon: list[tuple[float, float]], material: int) -> Non
     for (xa, ya), (xb, yb) in zip(polygon, polygon[1:] + polygon[:1], strict=True):
         h = room.height
         room.add(_quad(np.array([[xb, yb, 0], [xa, ya, 0], [xa, ya, h], [xb, yb, h]], float)), material)
+
+
+def _pictures(room: Room, polygon: list[tuple[float, float]], rng: np.random.Generator) -> None:
+    """Framed photographs hung on the walls, 1 cm in front of them, as rooms have."""
+    for (xa, ya), (xb, yb) in zip(polygon, polygon[1:] + polygon[:1], strict=True):
+        length = float(np.hypot(xb - xa, yb - ya))
+        along = np.array([xb - xa, yb - ya]) / length
+        inward = np.array([-along[1], along[0]])
+        for _ in range(int(rng.integers(0, 3)) if length > 1.5 else 0):
+            width, height = rng.uniform(0.5, min(1.4, length - 0.4)), rng.uniform(0.4, 1.0)
+            centre = np.array([xa, ya]) + along * rng.uniform(width / 2 + 0.1, length - width / 2 - 0.1)
+            centre += inward * 0.01
+            z = rng.uniform(1.2, min(1.9, room.height - height / 2 - 0.1))
+            left, right = centre - along * width / 2, centre + along * width / 2
+            corners = np.array(
+                [[*right, z - height / 2], [*left, z - height / 2], [*left, z + height / 2], [*right, z + height / 2]]
+            )
+            room.add(_quad(corners), room.material(picture(rng, width)))
 
 
 def _layout(room: Room, rng: np.random.Generator, wall: int) -> list[tuple[float, float]]:
@@ -158,7 +176,7 @@ def _furniture(kind: str, x: float, y: float, yaw: float, rng: np.random.Generat
         parts += [((sx * w / 2, 0, h / 2), (0.03, d, h)) for sx in (-1, 1)]
         parts.append(((0, d / 2, h / 2), (w, 0.02, h)))
         boards = int(rng.integers(3, 6))
-        parts += [((0, 0, h * i / boards + 0.01), (w, d, 0.025)) for i in range(boards + 1)]
+        parts += [((0, 0, 0.0125 + (h - 0.025) * i / boards), (w, d, 0.025)) for i in range(boards + 1)]
     else:
         w, d, h = rng.uniform(0.5, 1.5), rng.uniform(0.4, 0.6), rng.uniform(0.6, 1.4)
         parts += [((0, 0, h / 2), (w, d, h)), ((0, -d / 2 - 0.01, h * 0.8), (0.3, 0.02, 0.03))]
@@ -227,14 +245,16 @@ def generate_room(seed: int, layout: str | None = None, variant: str = "textured
         surface, kinds = [pattern] * 3, ("tiles",)
     else:
         surface = [
-            room.material(random_material(rng, ("plaster", "noise"), photo_share=0.5)),
-            room.material(random_material(rng, ("wood", "tiles"), photo_share=0.3)),
-            room.material(random_material(rng, ("plaster",), photo_share=0.2)),
+            room.material(random_material(rng, ("plaster", "noise"), photo_share=0.6, tile_m=(1.0, 2.5))),
+            room.material(random_material(rng, ("wood", "tiles"), photo_share=0.5, tile_m=(0.8, 2.0))),
+            room.material(random_material(rng, ("plaster",), photo_share=0.2, tile_m=(1.5, 4.0))),
         ]
         kinds = ("wood", "tiles", "plaster", "noise")
     wall, floor, ceiling = surface
     polygon = _layout(room, rng, wall)
     _walls(room, polygon, wall)
+    if variant == "textured":
+        _pictures(room, polygon, rng)
     _floor_and_ceiling(room, floor, ceiling)
     _place_furniture(room, rng, kinds)
     return room

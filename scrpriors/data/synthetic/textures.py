@@ -118,10 +118,20 @@ def flat(rng: np.random.Generator) -> np.ndarray:
 PROCEDURAL = {"wood": wood, "tiles": tiles, "plaster": plaster, "noise": noise}
 
 
-def random_material(rng: np.random.Generator, kinds: tuple[str, ...], photo_share: float = 0.4) -> Material:
-    """A photograph (with probability `photo_share`) or one of the procedural `kinds`."""
+def random_material(
+    rng: np.random.Generator, kinds: tuple[str, ...], photo_share: float = 0.4, tile_m: tuple[float, float] = (0.4, 1.5)
+) -> Material:
+    """A photograph (with probability `photo_share`) or one of the procedural `kinds`,
+    tiled every U(tile_m) metres."""
+    tile = float(rng.uniform(*tile_m))
     if rng.random() < photo_share:
         name = PHOTOS[rng.integers(len(PHOTOS))]
-        return Material(photo(name, rng), float(rng.uniform(0.4, 1.5)), f"photo:{name}")
+        return Material(photo(name, rng), tile, f"photo:{name}")
     kind = kinds[rng.integers(len(kinds))]
-    return Material(PROCEDURAL[kind](rng), float(rng.uniform(0.3, 1.2)), kind)
+    return Material(PROCEDURAL[kind](rng), tile, kind)
+
+
+def picture(rng: np.random.Generator, width_m: float) -> Material:
+    """A photograph shown once across a picture `width_m` wide."""
+    name = PHOTOS[rng.integers(len(PHOTOS))]
+    return Material(photo(name, rng), width_m, f"picture:{name}")
