@@ -18,6 +18,7 @@ from scrpriors.eval.scene_coordinates import camera_depth, measured_coordinates
 from scrpriors.localize.localizer import LocalizationResult, LocalizeConfig, ScenePredictor, localize_scene
 from scrpriors.mapping.config import config_from_preset
 from scrpriors.mapping.trainer import map_scene
+from scrpriors.nets.encoder import OUTPUT_STRIDE
 from scrpriors.settings import setting
 
 logger = logging.getLogger(__name__)
@@ -52,7 +53,7 @@ def _map_and_localize(name: str, prior: str, scene_folder: Path, out: Path, conf
     )
     timing = map_path.with_suffix(".seconds.txt")
     if not map_path.exists():
-        print(f"mapping {len(mapping)} frames with prior {prior} ...", flush=True)
+        logger.info("mapping %d frames with prior %s ...", len(mapping), prior)
         start = time.perf_counter()
         map_scene(mapping, map_path, mapping_config)
         write_text_atomically(timing, f"{time.perf_counter() - start:.1f}\n")
@@ -99,7 +100,7 @@ def run_demo(out: Path, config: DemoConfig) -> Path:
     out = Path(out)
     scene_folder = out / "scene"
     if not scene_folder.exists():
-        print(f"rendering room {config.seed} ...", flush=True)
+        logger.info("rendering room %d ...", config.seed)
         synth = SynthConfig(mapping_frames=config.mapping_frames, query_frames=config.query_frames)
         synthesize_scene(config.seed, scene_folder, synth)
     runs = [
@@ -126,7 +127,7 @@ def run_demo(out: Path, config: DemoConfig) -> Path:
     depths = {"measured depth": frame.load_depth_m()}
     for name, predictor in predictors.items():
         pixels, coords, intrinsics = predictor.predict(frame)
-        rows, cols = intrinsics.height // 8, intrinsics.width // 8
+        rows, cols = intrinsics.height // OUTPUT_STRIDE, intrinsics.width // OUTPUT_STRIDE
         depths[f"predicted ({name})"] = camera_depth(coords, frame.cam_to_world).reshape(rows, cols)
     figures.frame_and_depth(out / figure_names[3], frame.load_rgb(), depths)
     return write_text_atomically(out / "summary.md", _summary(runs, scene_folder, figure_names, config))

@@ -1,11 +1,14 @@
+import logging
+
 from scrpriors.cli import main
 
 
-def test_demo_writes_its_report(tmp_path, capsys):
+def test_demo_writes_its_report(tmp_path, capsys, caplog):
     out = tmp_path / "demo"
     args = ["demo", "--out", str(out), "--mapping-frames", "12", "--query-frames", "6"]
     args += ["--iterations", "60", "--buffer-size", "8192"]
-    assert main(args) == 0
+    with caplog.at_level(logging.INFO):
+        assert main(args) == 0
     printed = capsys.readouterr().out
     assert f"report written to {out / 'summary.md'}" in printed
     summary = (out / "summary.md").read_text()
@@ -14,6 +17,9 @@ def test_demo_writes_its_report(tmp_path, capsys):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
         assert f"]({name})" in summary
     assert len((out / "poses" / "none.txt").read_text().splitlines()) == 6
-    assert main(args) == 0, "a second run reuses the scene and maps"
-    again = capsys.readouterr().out
+    assert any("mapping 12 frames" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        assert main(args) == 0, "a second run reuses the scene and maps"
+    again = " ".join(r.getMessage() for r in caplog.records)
     assert "rendering" not in again and "mapping 12 frames" not in again

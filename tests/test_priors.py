@@ -39,7 +39,7 @@ def test_laplace_nll_gradient_is_sign_over_b():
 def test_laplace_nll_value_matches_closed_form():
     batch, _ = batch_at_depths(torch.tensor([1.0, 2.5]))
     expected = np.mean([abs(1.0 - 1.73) / 0.6 + np.log(1.2), abs(2.5 - 1.73) / 0.6 + np.log(1.2)])
-    assert float(LaplaceNLLPrior(1.0, 1.73, 0.6)(batch)) == pytest.approx(expected, rel=1e-5)
+    assert float(LaplaceNLLPrior(1.0, 1.73, 0.6)(batch).detach()) == pytest.approx(expected, rel=1e-5)
 
 
 def test_wasserstein_of_laplace_quantiles_is_zero_and_positive_otherwise():

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,8 +26,6 @@ from scrpriors.nets.image_input import (
 )
 from scrpriors.runtime import inference_context, resolve_device
 from scrpriors.settings import setting
-
-logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,9 @@ VARIANTS = ("textured", "textureless", "repeated")
 """'textureless': plain walls and floor; 'repeated': the same pattern on every surface."""
 LAYOUTS = ("rectangle", "l-shape", "two-rooms")
 WALL_CLEARANCE = 1.1
+WALL_KINDS = ("plaster", "noise")
+WALL_TILE_M = (2.0, 4.0)
+"""Procedural wall materials and the range of their tile sizes, metres."""
 """Metres kept free of tall furniture in front of the camera path."""
 
 
@@ -65,11 +68,13 @@ def _floor_and_ceiling(room: Room, floor: int, ceiling: int) -> None:
         room.add(_quad(np.array([[x0, y0, h], [x0, y1, h], [x1, y1, h], [x1, y0, h]], float)), ceiling)
 
 
-def _walls(room: Room, polygon: list[tuple[float, float]], material: int) -> None:
-    """Inward-facing wall quads along a counter-clockwise floor polygon."""
-    for (xa, ya), (xb, yb) in zip(polygon, polygon[1:] + polygon[:1], strict=True):
+def _walls(room: Room, polygon: list[tuple[float, float]], materials: list[int]) -> None:
+    """Inward-facing wall quads along a counter-clockwise floor polygon, the i-th wall in
+    materials[i % len(materials)]."""
+    for i, ((xa, ya), (xb, yb)) in enumerate(zip(polygon, polygon[1:] + polygon[:1], strict=True)):
         h = room.height
-        room.add(_quad(np.array([[xb, yb, 0], [xa, ya, 0], [xa, ya, h], [xb, yb, h]], float)), material)
+        corners = np.array([[xb, yb, 0], [xa, ya, 0], [xa, ya, h], [xb, yb, h]], float)
+        room.add(_quad(corners), materials[i % len(materials)])
 
 
 def _pictures(room: Room, polygon: list[tuple[float, float]], rng: np.random.Generator) -> None:
@@ -245,14 +250,19 @@ def generate_room(seed: int, layout: str | None = None, variant: str = "textured
         surface, kinds = [pattern] * 3, ("tiles",)
     else:
         surface = [
-            room.material(random_material(rng, ("plaster", "noise"), photo_share=0.6, tile_m=(1.0, 2.5))),
+            room.material(random_material(rng, WALL_KINDS, photo_share=0.6, tile_m=WALL_TILE_M)),
             room.material(random_material(rng, ("wood", "tiles"), photo_share=0.5, tile_m=(0.8, 2.0))),
             room.material(random_material(rng, ("plaster",), photo_share=0.2, tile_m=(1.5, 4.0))),
         ]
         kinds = ("wood", "tiles", "plaster", "noise")
     wall, floor, ceiling = surface
     polygon = _layout(room, rng, wall)
-    _walls(room, polygon, wall)
+    walls = [wall]
+    if variant == "textured":
+        # One material per wall: a texture shared by every wall repeats the same patches
+        # all around the room, which no scene coordinate regressor can tell apart.
+        walls += [room.material(random_material(rng, WALL_KINDS, 0.6, WALL_TILE_M)) for _ in polygon[1:]]
+    _walls(room, polygon, walls)
     if variant == "textured":
         _pictures(room, polygon, rng)
     _floor_and_ceiling(room, floor, ceiling)
