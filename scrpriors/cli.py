@@ -11,6 +11,7 @@ from pathlib import Path
 
 from scrpriors.cli_config import add_config_options, config_overrides
 from scrpriors.data.loader import LAYOUTS, load_scene
+from scrpriors.data.scene import Scene
 from scrpriors.data.synthetic.generate import SynthConfig
 from scrpriors.demo import DemoConfig
 from scrpriors.localize.localizer import LocalizeConfig
@@ -36,7 +37,7 @@ def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> N
     parser.add_argument("--layout", default="auto", choices=LAYOUTS, help="folder layout (default: auto-detect)")
 
 
-def _scene(args: argparse.Namespace, folder: Path):
+def _scene(args: argparse.Namespace, folder: Path) -> Scene:
     return load_scene(folder, split=args.split, frames=args.frames, layout=args.layout)
 
 
@@ -49,6 +50,16 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    _add_map(commands)
+    _add_localize(commands)
+    _add_fit_depth_prior(commands)
+    _add_convert(commands)
+    _add_synth(commands)
+    _add_demo(commands)
+    return parser
+
+
+def _add_map(commands: argparse._SubParsersAction) -> None:
     priors = "; ".join(
         f"{name}: {spec.description} (weight {spec.default_weight:g})"
         for name, spec in PRIORS.items()
@@ -74,6 +85,8 @@ def _build_parser() -> argparse.ArgumentParser:
     add_config_options(mapping, MappingConfig, skip=("preset",), defaults_note=notes)
     mapping.set_defaults(run=_run_map)
 
+
+def _add_localize(commands: argparse._SubParsersAction) -> None:
     localize = commands.add_parser(
         "localize",
         help="estimate the poses of query images against a map",
@@ -88,6 +101,8 @@ def _build_parser() -> argparse.ArgumentParser:
     add_config_options(localize, RansacConfig)
     localize.set_defaults(run=_run_localize)
 
+
+def _add_fit_depth_prior(commands: argparse._SubParsersAction) -> None:
     fit = commands.add_parser(
         "fit-depth-prior",
         help="fit a Laplace depth prior to the depth maps of scenes",
@@ -100,6 +115,8 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_scene_options(fit, "train")
     fit.set_defaults(run=_run_fit_depth_prior)
 
+
+def _add_convert(commands: argparse._SubParsersAction) -> None:
     convert = commands.add_parser(
         "convert",
         help="write a scene (or a frame selection of it) as an ACE split folder",
@@ -111,6 +128,8 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_scene_options(convert, "train")
     convert.set_defaults(run=_run_convert)
 
+
+def _add_synth(commands: argparse._SubParsersAction) -> None:
     synth = commands.add_parser(
         "synth",
         help="render procedural indoor rooms (RGB-D, poses, point clouds)",
@@ -123,6 +142,8 @@ def _build_parser() -> argparse.ArgumentParser:
     add_config_options(synth, SynthConfig)
     synth.set_defaults(run=_run_synth)
 
+
+def _add_demo(commands: argparse._SubParsersAction) -> None:
     demo = commands.add_parser(
         "demo",
         help="see scrpriors work on a generated room: map, relocalize, report",
@@ -135,7 +156,6 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     add_config_options(demo, DemoConfig)
     demo.set_defaults(run=_run_demo)
-    return parser
 
 
 def _run_map(args: argparse.Namespace) -> None:

@@ -47,9 +47,9 @@ def test_wasserstein_of_laplace_quantiles_is_zero_and_positive_otherwise():
     shuffled = quantiles[torch.randperm(5120)]
     batch, _ = batch_at_depths(shuffled)
     prior = LaplaceWassersteinPrior(1.0, 1.73, 0.6)
-    assert float(prior(batch)) < 1e-5
+    assert float(prior(batch).detach()) < 1e-5
     shifted, _ = batch_at_depths(shuffled + 0.5)
-    assert float(prior(shifted)) == pytest.approx(0.5, abs=1e-4)
+    assert float(prior(shifted).detach()) == pytest.approx(0.5, abs=1e-4)
 
 
 def test_laplace_quantiles_median_and_spread():
