@@ -39,7 +39,7 @@ def test_laplace_nll_gradient_is_sign_over_b():
 def test_laplace_nll_value_matches_closed_form():
     batch, _ = batch_at_depths(torch.tensor([1.0, 2.5]))
     expected = np.mean([abs(1.0 - 1.73) / 0.6 + np.log(1.2), abs(2.5 - 1.73) / 0.6 + np.log(1.2)])
-    assert float(LaplaceNLLPrior(1.0, 1.73, 0.6)(batch).detach()) == pytest.approx(expected, rel=1e-5)
+    assert LaplaceNLLPrior(1.0, 1.73, 0.6)(batch).item() == pytest.approx(expected, rel=1e-5)
 
 
 def test_wasserstein_of_laplace_quantiles_is_zero_and_positive_otherwise():
@@ -47,9 +47,9 @@ def test_wasserstein_of_laplace_quantiles_is_zero_and_positive_otherwise():
     shuffled = quantiles[torch.randperm(5120)]
     batch, _ = batch_at_depths(shuffled)
     prior = LaplaceWassersteinPrior(1.0, 1.73, 0.6)
-    assert float(prior(batch).detach()) < 1e-5
+    assert prior(batch).item() < 1e-5
     shifted, _ = batch_at_depths(shuffled + 0.5)
-    assert float(prior(shifted).detach()) == pytest.approx(0.5, abs=1e-4)
+    assert prior(shifted).item() == pytest.approx(0.5, abs=1e-4)
 
 
 def test_laplace_quantiles_median_and_spread():
@@ -63,7 +63,7 @@ def test_rgbd_laplace_ignores_pixels_without_measured_depth():
     measured = torch.tensor([1.2, 0.0])
     batch, coords = batch_at_depths(depth, measured=measured)
     value = RGBDLaplacePrior(1.0)(batch)
-    assert float(value) == pytest.approx((0.2 / 0.1 + np.log(0.2)) / 2, rel=1e-4)
+    assert value.item() == pytest.approx((0.2 / 0.1 + np.log(0.2)) / 2, rel=1e-4)
     value.backward()
     assert coords.grad[1].abs().sum() == 0
 
@@ -72,11 +72,11 @@ def test_dsac_rgbd_claims_far_points_with_depth_only():
     prior = DSACRGBDPrior(1.0)
     near, _ = batch_at_depths(torch.tensor([2.0, 2.05]), measured=torch.tensor([2.0, 2.0]))
     assert prior.claimed_b(near).tolist() == [False, False]
-    assert float(prior(near)) == 0.0
+    assert prior(near).item() == 0.0
     mixed, coords = batch_at_depths(torch.tensor([2.5, 2.0, 3.0]), measured=torch.tensor([2.0, 2.0, 0.0]))
     assert prior.claimed_b(mixed).tolist() == [True, False, False]
     value = prior(mixed)
-    assert float(value) == pytest.approx(0.5 / 3, rel=1e-5)
+    assert value.item() == pytest.approx(0.5 / 3, rel=1e-5)
     value.backward()
     assert coords.grad[2].abs().sum() == 0, "no depth, no distance term"
 
@@ -91,7 +91,7 @@ def test_ace_structure_pulls_points_behind_the_camera_to_10m_along_the_ray():
     batch, coords = batch_at_depths(torch.tensor([-1.0]))
     assert not bool(batch.valid_b[0])
     loss = mapping_loss(batch, "ace", None)
-    assert float(loss) == pytest.approx(11.0)
+    assert loss.item() == pytest.approx(11.0)
     loss.backward()
     assert float(coords.grad[0, 2]) == pytest.approx(-1.0)
 
@@ -101,7 +101,7 @@ def test_probabilistic_structure_adds_weighted_prior_to_reprojection():
     batch, _ = batch_at_depths(torch.tensor([2.0]), pixels_b2=pixels)
     prior = LaplaceNLLPrior(0.1, 1.73, 0.6)
     loss = mapping_loss(batch, "probabilistic", prior)
-    assert float(loss) == pytest.approx(float(prior(batch)), abs=1e-5)
+    assert loss.item() == pytest.approx(prior(batch).item(), abs=1e-5)
 
 
 def test_fit_laplace_recovers_parameters():
