@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from scrpriors.atomic import write_text_atomically
-from scrpriors.data import load_scene
+from scrpriors.data import Scene, load_scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.eval import figures
 from scrpriors.eval.metrics import THRESHOLDS, threshold_label
@@ -44,9 +44,9 @@ class MethodRun:
     located: LocalizationResult
 
 
-def _map_and_localize(name: str, prior: str, scene_folder: Path, out: Path, config: DemoConfig) -> MethodRun:
-    mapping = load_scene(scene_folder / "train")
-    queries = load_scene(scene_folder / "test")
+def _map_and_localize(
+    name: str, prior: str, mapping: Scene, queries: Scene, out: Path, config: DemoConfig
+) -> MethodRun:
     map_path = out / "maps" / f"{prior}.map.pt"
     mapping_config = config_from_preset(
         "cpu", prior=prior, iterations=config.iterations, buffer_size=config.buffer_size, seed=config.seed
@@ -103,12 +103,12 @@ def run_demo(out: Path, config: DemoConfig) -> Path:
         logger.info("rendering room %d ...", config.seed)
         synth = SynthConfig(mapping_frames=config.mapping_frames, query_frames=config.query_frames)
         synthesize_scene(config.seed, scene_folder, synth)
-    runs = [
-        _map_and_localize("no prior", "none", scene_folder, out, config),
-        _map_and_localize(config.prior, config.prior, scene_folder, out, config),
-    ]
     mapping = load_scene(scene_folder / "train")
     queries = load_scene(scene_folder / "test")
+    runs = [
+        _map_and_localize("no prior", "none", mapping, queries, out, config),
+        _map_and_localize(config.prior, config.prior, mapping, queries, out, config),
+    ]
     figure_names = ["error_cdf.png", "trajectories.png", "point_clouds.png", "frame_depth.png"]
     figures.error_cdf(
         out / figure_names[0],

@@ -51,6 +51,13 @@ class Intrinsics:
         return replace(self, width=width, height=height)
 
 
+def backproject(u: np.ndarray, v: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """(N, 3) camera-frame points at pixels (u, v) and the given depths (z, not range)."""
+    return np.stack(
+        [(u - intrinsics.cx) / intrinsics.fx * depth, (v - intrinsics.cy) / intrinsics.fy * depth, depth], axis=1
+    )
+
+
 def check_rigid(cam_to_world: np.ndarray, source: str | Path) -> np.ndarray:
     """Return `cam_to_world` re-orthonormalised, or raise PoseError naming `source`.
 

@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from scrpriors.geometry import Intrinsics
+from scrpriors.geometry import Intrinsics, backproject
 
 if TYPE_CHECKING:
     from scrpriors.data.scene import DepthRegistration
@@ -23,7 +23,7 @@ def register_depth(depth_m: np.ndarray, registration: DepthRegistration, rgb: In
     depth_k = registration.depth_intrinsics
     v, u = np.nonzero(depth_m > 0)
     z = depth_m[v, u].astype(np.float64)
-    points_n3 = np.stack([(u - depth_k.cx) / depth_k.fx * z, (v - depth_k.cy) / depth_k.fy * z, z], 1)
+    points_n3 = backproject(u, v, z, depth_k)
     depth_to_rgb = registration.depth_to_rgb
     points_rgb_n3 = points_n3 @ depth_to_rgb[:3, :3].T + depth_to_rgb[:3, 3]
     z_rgb = points_rgb_n3[:, 2]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from scrpriors.data.scene import Frame
-from scrpriors.geometry import Intrinsics, invert_pose
+from scrpriors.geometry import Intrinsics, backproject, invert_pose
 
 
 def camera_depth(coords_world_n3: np.ndarray, cam_to_world: np.ndarray) -> np.ndarray:
@@ -24,6 +24,6 @@ def measured_coordinates(frame: Frame, pixels_n2: np.ndarray, intrinsics: Intrin
     rows = np.clip(np.round(v).astype(int), 0, depth.shape[0] - 1)
     cols = np.clip(np.round(u).astype(int), 0, depth.shape[1] - 1)
     z = depth[rows, cols]
-    points_cam = np.stack([(u - original.cx) / original.fx * z, (v - original.cy) / original.fy * z, z], 1)
+    points_cam = backproject(u, v, z, original)
     world = points_cam @ frame.cam_to_world[:3, :3].T + frame.cam_to_world[:3, 3]
     return world, z > 0

@@ -126,6 +126,8 @@ def _buffer(
 class _Optimisation:
     """The head with its optimizer, schedule and loss scaler, saved and restored together."""
 
+    PARTS = ("head", "optimizer", "schedule", "scaler")
+
     def __init__(self, head: Head, config: MappingConfig, device: torch.device) -> None:
         self.head = head
         self.optimizer = torch.optim.AdamW(head.parameters(), lr=config.max_lr / 25)
@@ -142,11 +144,10 @@ class _Optimisation:
         self.schedule.step()
 
     def state(self, iteration: int) -> dict:
-        parts = ("head", "optimizer", "schedule", "scaler")
-        return {"iteration": iteration} | {name: getattr(self, name).state_dict() for name in parts}
+        return {"iteration": iteration} | {name: getattr(self, name).state_dict() for name in self.PARTS}
 
     def restore(self, state: dict) -> int:
-        for name in ("head", "optimizer", "schedule", "scaler"):
+        for name in self.PARTS:
             getattr(self, name).load_state_dict(state[name])
         return state["iteration"]
 

@@ -1,4 +1,1 @@
-"""Procedural indoor scenes with exact geometry: rooms, furniture, textures, trajectories.
-
-Needs the `synthetic` extra (trimesh, embreex, scikit-image).
-"""
+"""Procedural indoor scenes with exact geometry: rooms, furniture, textures, trajectories."""

@@ -11,7 +11,7 @@ import numpy as np
 import trimesh
 
 from scrpriors.data.synthetic.rooms import Room
-from scrpriors.geometry import Intrinsics
+from scrpriors.geometry import Intrinsics, backproject
 
 
 class Renderer:
@@ -29,8 +29,9 @@ class Renderer:
         plane_axes = np.array([[1, 2], [0, 2], [0, 1]])[axis]
         uv = np.take_along_axis(points_n3, plane_axes, axis=1)
         rgb = np.zeros((len(points_n3), 3), np.float32)
-        for index in np.unique(self.face_material[faces_n]):
-            rows = self.face_material[faces_n] == index
+        material_n = self.face_material[faces_n]
+        for index in np.unique(material_n):
+            rows = material_n == index
             material = self.materials[index]
             size = material.texture.shape[0]
             pixel = np.floor(uv[rows] / material.tile_m * size).astype(np.int64) % size
@@ -44,10 +45,7 @@ class Renderer:
         """(H, W, 3) uint8 RGB and (H, W) float32 depth in metres (0 where nothing is hit)."""
         h, w = intrinsics.height, intrinsics.width
         v, u = np.mgrid[0:h, 0:w]
-        rays_cam = np.stack(
-            [(u.ravel() - intrinsics.cx) / intrinsics.fx, (v.ravel() - intrinsics.cy) / intrinsics.fy, np.ones(h * w)],
-            1,
-        )
+        rays_cam = backproject(u.ravel(), v.ravel(), np.ones(h * w), intrinsics)
         directions = rays_cam @ cam_to_world[:3, :3].T
         origins = np.broadcast_to(cam_to_world[:3, 3], directions.shape)
         points, ray_index, faces = self.intersector.intersects_location(origins, directions, multiple_hits=False)

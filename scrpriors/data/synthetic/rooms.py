@@ -17,10 +17,10 @@ VARIANTS = ("textured", "textureless", "repeated")
 """'textureless': plain walls and floor; 'repeated': the same pattern on every surface."""
 LAYOUTS = ("rectangle", "l-shape", "two-rooms")
 WALL_CLEARANCE = 1.1
+"""Metres kept free of tall furniture in front of the camera path."""
 WALL_KINDS = ("plaster", "noise")
 WALL_TILE_M = (2.0, 4.0)
 """Procedural wall materials and the range of their tile sizes, metres."""
-"""Metres kept free of tall furniture in front of the camera path."""
 
 
 @dataclass
@@ -68,10 +68,15 @@ def _floor_and_ceiling(room: Room, floor: int, ceiling: int) -> None:
         room.add(_quad(np.array([[x0, y0, h], [x0, y1, h], [x1, y1, h], [x1, y0, h]], float)), ceiling)
 
 
+def _edges(polygon: list[tuple[float, float]]) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """(start, end) of every side of a closed polygon."""
+    return list(zip(polygon, polygon[1:] + polygon[:1], strict=True))
+
+
 def _walls(room: Room, polygon: list[tuple[float, float]], materials: list[int]) -> None:
     """Inward-facing wall quads along a counter-clockwise floor polygon, the i-th wall in
     materials[i % len(materials)]."""
-    for i, ((xa, ya), (xb, yb)) in enumerate(zip(polygon, polygon[1:] + polygon[:1], strict=True)):
+    for i, ((xa, ya), (xb, yb)) in enumerate(_edges(polygon)):
         h = room.height
         corners = np.array([[xb, yb, 0], [xa, ya, 0], [xa, ya, h], [xb, yb, h]], float)
         room.add(_quad(corners), materials[i % len(materials)])
@@ -79,7 +84,7 @@ def _walls(room: Room, polygon: list[tuple[float, float]], materials: list[int])
 
 def _pictures(room: Room, polygon: list[tuple[float, float]], rng: np.random.Generator) -> None:
     """Framed photographs hung on the walls, 1 cm in front of them, as rooms have."""
-    for (xa, ya), (xb, yb) in zip(polygon, polygon[1:] + polygon[:1], strict=True):
+    for (xa, ya), (xb, yb) in _edges(polygon):
         length = float(np.hypot(xb - xa, yb - ya))
         along = np.array([xb - xa, yb - ya]) / length
         inward = np.array([-along[1], along[0]])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -49,12 +50,18 @@ def _as_rgb(image: np.ndarray) -> np.ndarray:
     return image[..., :3]
 
 
-def photo(name: str, rng: np.random.Generator) -> np.ndarray:
-    """A random square crop of a scikit-image sample photograph."""
+@functools.cache
+def _sample_photo(name: str) -> np.ndarray:
+    """A scikit-image sample photograph as float RGB, decoded once per process."""
     import skimage.data
 
     loaded = getattr(skimage.data, name)()
-    image = _as_rgb(loaded[0] if isinstance(loaded, tuple) else loaded)
+    return _as_rgb(loaded[0] if isinstance(loaded, tuple) else loaded)
+
+
+def photo(name: str, rng: np.random.Generator) -> np.ndarray:
+    """A random square crop of a scikit-image sample photograph."""
+    image = _sample_photo(name)
     side = min(image.shape[:2])
     y = rng.integers(0, image.shape[0] - side + 1)
     x = rng.integers(0, image.shape[1] - side + 1)
