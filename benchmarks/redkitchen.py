@@ -3,9 +3,10 @@
 Split "b100" of ../shared/data/7scenes-redkitchen: mapping frames are those with
 (i // 100) % 2 == 0, queries the others (500 / 500). Both are first written in the ACE
 folder format (depth registered to RGB), as a user would prepare them. Rows of earlier
-runs of other priors are kept in OUT/results.json and printed with the new ones.
+runs (other priors or encoders) are kept in OUT/results.json and printed with the new ones.
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
+        [--encoder random:0 | dense-sift | FILE]
 """
 
 from __future__ import annotations
@@ -57,13 +58,13 @@ def main() -> None:
     for prior in args.priors:
         overrides = {"prior": prior, "encoder": args.encoder}
         config = config_from_preset(args.preset, **overrides)
-        map_path = args.out / f"{prior}.map.pt"
+        map_path = args.out / f"{prior}.{Path(config.encoder).stem.replace(':', '')}.map.pt"
         start = time.perf_counter()
         result = map_scene(mapping_scene, map_path, config)
         map_seconds = time.perf_counter() - start
         for solver in args.solvers:
             localize_config = LocalizeConfig(ransac=replace(RansacConfig(), solver=solver))
-            poses = args.out / f"{prior}.{solver}.poses.txt"
+            poses = map_path.with_suffix("").with_suffix(f".{solver}.poses.txt")
             located = localize_scene(map_path, query_scene, localize_config, poses)
             summary = located.summary
             rows.append(
@@ -81,8 +82,9 @@ def main() -> None:
                 }
             )
             print(json.dumps(rows[-1]), flush=True)
-    rows = [r for r in earlier if r["prior"] not in args.priors] + rows
-    rows.sort(key=lambda r: (PRIORS.index(r["prior"]), r["solver"]))
+    measured = {(r["prior"], r["solver"], r["encoder"]) for r in rows}
+    rows = [r for r in earlier if (r["prior"], r["solver"], r["encoder"]) not in measured] + rows
+    rows.sort(key=lambda r: (r["encoder"], PRIORS.index(r["prior"]), r["solver"]))
     print(
         f"\nRedKitchen b100, preset {args.preset}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} threads, {date.today()}\n"

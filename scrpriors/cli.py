@@ -18,6 +18,7 @@ from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
+from scrpriors.pretrain.config import PretrainConfig
 
 SCENE_HELP = (
     "a scene folder: an ACE split (rgb/, poses/, calibration/[, depth/]), a 7-Scenes scene "
@@ -56,6 +57,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_convert(commands)
     _add_synth(commands)
     _add_demo(commands)
+    _add_pretrain_encoder(commands)
     return parser
 
 
@@ -158,6 +160,24 @@ def _add_demo(commands: argparse._SubParsersAction) -> None:
     demo.set_defaults(run=_run_demo)
 
 
+def _add_pretrain_encoder(commands: argparse._SubParsersAction) -> None:
+    pretrain = commands.add_parser(
+        "pretrain-encoder",
+        help="train the scene-agnostic encoder on procedural rooms and photographs",
+        description="Render procedural rooms (cached in OUT/views/), then train the ACE encoder jointly with "
+        "one regression head per room (scene-coordinate loss) and a dense descriptor loss between views of "
+        "a room and between homography-warped photographs. Writes OUT/checkpoint.pt and the fp16 weights "
+        "OUT/encoder.pt with their record OUT/encoder.json at every checkpoint; running the same command "
+        "again resumes. Use --max-minutes to stop in time and continue later.",
+    )
+    pretrain.add_argument(
+        "--out", type=Path, default=Path("scrpriors-pretrain"), help="run folder (default: scrpriors-pretrain)"
+    )
+    pretrain.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    add_config_options(pretrain, PretrainConfig)
+    pretrain.set_defaults(run=_run_pretrain_encoder)
+
+
 def _run_map(args: argparse.Namespace) -> None:
     import torch
 
@@ -226,6 +246,18 @@ def _run_demo(args: argparse.Namespace) -> None:
     summary = run_demo(args.out, replace(DemoConfig(), **config_overrides(args, DemoConfig)))
     print(summary.read_text().split("\n\n![")[0])
     print(f"\nreport written to {summary} ({time.perf_counter() - start:.0f} s)")
+
+
+def _run_pretrain_encoder(args: argparse.Namespace) -> None:
+    from scrpriors.pretrain.trainer import pretrain_encoder
+    from scrpriors.runtime import resolve_device
+
+    config = replace(PretrainConfig(), **config_overrides(args, PretrainConfig))
+    result = pretrain_encoder(args.out, config, resolve_device(args.device))
+    print(
+        f"encoder after {result.step} of {config.steps} steps written to {result.weights} (record {result.record}); "
+        f"held-out match precision {100 * result.precision:.1f} %"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -97,3 +97,29 @@ def test_map_file_round_trip_and_bare_ace_head(tmp_path):
     bare = tmp_path / "ace_head.pt"
     torch.save(official_head_state(), bare)
     assert load_map(bare).encoder is None
+
+
+def test_dense_sift_is_a_stride_8_feature_map_that_follows_the_image():
+    import numpy as np
+
+    from scrpriors.nets.image_input import normalise
+
+    encoder, identity = load_encoder("dense-sift")
+    assert identity.source == "dense-sift"
+    gray = np.random.default_rng(0).random((48, 64)).astype(np.float32)
+    gray = np.kron(gray, np.ones((4, 4), np.float32))  # blobs, not pixel noise
+    features = encoder(normalise(gray))[0, :, 8:-8]
+    shifted = encoder(normalise(np.roll(gray, 8, axis=1)))[0, :, 8:-8]
+    assert features.shape[0] == 512 and encoder(normalise(gray)).shape[2:] == (24, 32)
+    same_place = (shifted[:, :, 9:-8] - features[:, :, 8:-9]).abs()
+    assert same_place[:256].max() < 1e-4  # the fine scales see nothing of the wrapped border
+    other_place = (shifted[:256, :, 9:-8] - features[:256, :, 9:-8]).abs()
+    assert same_place.mean() < 0.05 < other_place.mean()
+
+
+def test_shipped_encoder_loads_by_name():
+    from scrpriors.nets.encoder import SHIPPED, SHIPPED_WEIGHTS
+
+    encoder, identity = load_encoder(SHIPPED)
+    assert identity.source == SHIPPED and SHIPPED_WEIGHTS.stat().st_size <= 12 * 2**20
+    assert encoder(torch.zeros(1, 1, 16, 16)).shape == (1, 512, 2, 2)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from scrpriors.data.scene import Frame, Scene
@@ -16,7 +17,7 @@ from scrpriors.geometry import Intrinsics, pose_errors
 from scrpriors.localize.pose_file import pose_line, write_pose_file
 from scrpriors.localize.ransac import RansacConfig, estimate_pose
 from scrpriors.mapfile import load_map
-from scrpriors.nets.encoder import Encoder, load_encoder
+from scrpriors.nets.encoder import load_encoder
 from scrpriors.nets.image_input import (
     crop_to_stride,
     feature_pixels,
@@ -68,7 +69,7 @@ class ScenePredictor:
         self.scene_map.head.to(self.device).eval()
         self.encoder = self._encoder(encoder).to(self.device, memory_format=torch.channels_last)
 
-    def _encoder(self, override: str | None) -> Encoder:
+    def _encoder(self, override: str | None) -> nn.Module:
         recorded = self.scene_map.encoder
         if override is None and recorded is None:
             raise ValueError("this map is a bare ACE head that records no encoder; pass --encoder FILE")

@@ -8,13 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from scrpriors.data.scene import Scene
 from scrpriors.geometry import invert_pose
 from scrpriors.mapping.augment import AugmentedView, augment_view
 from scrpriors.mapping.config import MappingConfig
-from scrpriors.nets.encoder import FEATURE_DIM, OUTPUT_STRIDE, Encoder
+from scrpriors.nets.encoder import FEATURE_DIM, OUTPUT_STRIDE
 from scrpriors.nets.image_input import feature_pixels, normalise, to_gray
 from scrpriors.runtime import inference_context
 
@@ -53,7 +54,7 @@ class TrainingBuffer:
 
 
 def _sample_view(
-    view: AugmentedView, encoder: Encoder, count: int, device: torch.device, rng: np.random.Generator
+    view: AugmentedView, encoder: nn.Module, count: int, device: torch.device, rng: np.random.Generator
 ) -> tuple[torch.Tensor, np.ndarray, np.ndarray | None] | None:
     """`count` features drawn with replacement over the view's valid pixels: (count, 512)
     features, (count, 2) pixels and (count,) depths; None if no pixel is valid."""
@@ -72,7 +73,7 @@ def _sample_view(
 
 def build_buffer(
     scene: Scene,
-    encoder: Encoder,
+    encoder: nn.Module,
     config: MappingConfig,
     use_depth: bool,
     device: torch.device,

@@ -4,17 +4,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
 
+from scrpriors.nets.encoder import SHIPPED
 from scrpriors.settings import setting
 
-DEFAULT_ENCODER = "random"
-"""Until scrpriors ships trained encoder weights, maps use a seeded random encoder."""
+DEFAULT_ENCODER = SHIPPED
+"""Maps use the encoder weights shipped in the package unless told otherwise."""
 
 
 @dataclass(frozen=True)
 class MappingConfig:
     """How `map` trains a scene coordinate regression head. Defaults are ACE's."""
 
-    encoder: str = setting(DEFAULT_ENCODER, "encoder weights file, or 'random[:SEED]'")
+    encoder: str = setting(
+        DEFAULT_ENCODER,
+        "'scrpriors' (shipped weights), an encoder weights file such as ACE's, 'random[:SEED]' or 'dense-sift'",
+    )
     prior: str = setting("none", "reconstruction prior (see `scrpriors map --help`)")
     prior_weight: float | None = setting(None, "weight of the prior term; default: the paper's for that prior")
     loss_structure: str = setting("auto", "'ace', 'probabilistic', or 'auto' (the paper's choice for the prior)")

@@ -19,6 +19,9 @@ logger = logging.getLogger(__name__)
 
 OUTPUT_STRIDE = 8
 FEATURE_DIM = 512
+SHIPPED = "scrpriors"
+"""Name of the encoder weights that ship in the package (scrpriors/weights/encoder.pt)."""
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "encoder.pt"
 IMAGE_MEAN = 0.4
 IMAGE_STD = 0.25
 """Grayscale in [0, 1] is normalised as (x - IMAGE_MEAN) / IMAGE_STD, as ACE does."""
@@ -84,9 +87,18 @@ def _he_initialise(encoder: Encoder) -> None:
             nn.init.zeros_(module.bias)
 
 
-def load_encoder(source: str | Path) -> tuple[Encoder, EncoderIdentity]:
-    """An encoder from a state-dict file, or 'random[:SEED]' for a seeded random init."""
+def load_encoder(source: str | Path) -> tuple[nn.Module, EncoderIdentity]:
+    """An encoder from a state-dict file, 'scrpriors' for the shipped weights, 'random[:SEED]'
+    for a seeded random init, or 'dense-sift' for the training-free dense RootSIFT features."""
     source = str(source)
+    if source == SHIPPED:
+        encoder, identity = load_encoder(SHIPPED_WEIGHTS)
+        return encoder, EncoderIdentity(SHIPPED, identity.sha256)
+    if source == "dense-sift":
+        from scrpriors.nets.dense_sift import PATCH_SIZES, DenseSift
+
+        identity = hashlib.sha256(f"dense-sift {PATCH_SIZES}".encode()).hexdigest()
+        return DenseSift().eval(), EncoderIdentity(source, identity)
     if source.startswith("random"):
         seed = int(source.partition(":")[2] or 0)
         with torch.random.fork_rng(devices=[]):

@@ -51,7 +51,7 @@ def _as_rgb(image: np.ndarray) -> np.ndarray:
 
 
 @functools.cache
-def _sample_photo(name: str) -> np.ndarray:
+def sample_photo(name: str) -> np.ndarray:
     """A scikit-image sample photograph as float RGB, decoded once per process."""
     import skimage.data
 
@@ -61,7 +61,7 @@ def _sample_photo(name: str) -> np.ndarray:
 
 def photo(name: str, rng: np.random.Generator) -> np.ndarray:
     """A random square crop of a scikit-image sample photograph."""
-    image = _sample_photo(name)
+    image = sample_photo(name)
     side = min(image.shape[:2])
     y = rng.integers(0, image.shape[0] - side + 1)
     x = rng.integers(0, image.shape[1] - side + 1)

@@ -1,0 +1,1 @@
+"""`pretrain-encoder`: training our own scene-agnostic encoder on procedural rooms and photographs."""

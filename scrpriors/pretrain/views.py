@@ -1,0 +1,78 @@
+"""Rendered views of procedural rooms (gray image, depth, pose, intrinsics), cached on disk."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from scrpriors.atomic import write_atomically
+from scrpriors.data.synthetic.renderer import Renderer
+from scrpriors.data.synthetic.rooms import generate_room
+from scrpriors.data.synthetic.trajectory import camera_path
+from scrpriors.geometry import Intrinsics
+from scrpriors.nets.image_input import to_gray
+from scrpriors.pretrain.config import PretrainConfig
+
+logger = logging.getLogger(__name__)
+
+VARIANT_SHARES = {"textured": 0.8, "repeated": 0.1, "textureless": 0.1}
+"""How often each room variant is drawn: the hard variants teach what cannot be told apart."""
+
+
+@dataclass(frozen=True)
+class RoomViews:
+    seed: int
+    gray: np.ndarray
+    """(F, H, W) uint8 luminance."""
+    depth: np.ndarray
+    """(F, H, W) float16 depth in metres, 0 where nothing was hit."""
+    cam_to_world: np.ndarray
+    """(F, 4, 4) float64 poses."""
+    focal: np.ndarray
+    """(F,) focal lengths in pixels; the principal point is the image centre."""
+
+    def intrinsics(self, frame: int) -> Intrinsics:
+        return Intrinsics.from_focal(float(self.focal[frame]), self.gray.shape[2], self.gray.shape[1])
+
+    @property
+    def centre(self) -> np.ndarray:
+        """(3,) mean camera position, the head's output offset."""
+        return self.cam_to_world[:, :3, 3].mean(0)
+
+
+def render_room(seed: int, config: PretrainConfig) -> RoomViews:
+    rng = np.random.default_rng(seed)
+    variant = rng.choice(list(VARIANT_SHARES), p=list(VARIANT_SHARES.values()))
+    room = generate_room(seed, variant=str(variant))
+    renderer = Renderer(room)
+    poses = camera_path(room, config.frames_per_room, rng)
+    focal = rng.uniform(config.min_focal_ratio, config.max_focal_ratio, len(poses)) * config.width
+    gray, depth = [], []
+    for cam_to_world, f in zip(poses, focal, strict=True):
+        rgb, d = renderer.render(cam_to_world, Intrinsics.from_focal(f, config.width, config.height))
+        gray.append(np.round(to_gray(rgb) * 255).astype(np.uint8))
+        depth.append(d.astype(np.float16))
+    return RoomViews(seed, np.stack(gray), np.stack(depth), np.stack(poses), focal)
+
+
+def _save(path: Path, views: RoomViews) -> None:
+    with open(path, "wb") as file:  # a file object, so that numpy does not append ".npz"
+        np.savez(file, gray=views.gray, depth=views.depth, cam_to_world=views.cam_to_world, focal=views.focal)
+
+
+def load_rooms(folder: Path, seeds: list[int], config: PretrainConfig) -> list[RoomViews]:
+    """The rooms' views, rendering (with progress) those not yet in `folder`."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rooms = []
+    for seed in tqdm(seeds, desc="rooms", unit="room", disable=None):
+        path = folder / f"room-{seed:06d}-{config.width}x{config.height}-{config.frames_per_room}.npz"
+        if not path.is_file():
+            write_atomically(path, lambda target, seed=seed: _save(target, render_room(seed, config)))
+        with np.load(path) as data:
+            rooms.append(RoomViews(seed, data["gray"], data["depth"], data["cam_to_world"], data["focal"]))
+    logger.info("%d rooms of %d views in %s", len(rooms), config.frames_per_room, folder)
+    return rooms

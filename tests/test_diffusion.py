@@ -1,0 +1,76 @@
+"""Point operations, the PVCNN noise estimator and the DDPM."""
+
+from __future__ import annotations
+
+import torch
+
+from scrpriors.nets.diffusion import Diffusion
+from scrpriors.nets.point_ops import (
+    average_voxelize,
+    ball_query,
+    farthest_point_sample,
+    three_nn_interpolate,
+    trilinear_devoxelize,
+    voxel_coordinates,
+)
+from scrpriors.nets.pvcnn import PVCNN2
+
+
+def _cloud(points: int, seed: int = 0) -> torch.Tensor:
+    return torch.rand(2, 3, points, generator=torch.Generator().manual_seed(seed))
+
+
+def test_voxelize_then_devoxelize_returns_a_smooth_field_at_the_points():
+    coords = _cloud(4000)
+    voxel = voxel_coordinates(coords, 16)
+    assert voxel.min() >= 0 and voxel.max() <= 15
+    field = coords.sum(1, keepdim=True)  # linear in space: trilinear interpolation keeps it
+    back = trilinear_devoxelize(average_voxelize(field, voxel, 16), voxel)
+    assert (back - field).abs().median() < 0.05
+
+
+def test_farthest_point_sampling_spreads_over_clusters():
+    centres = torch.tensor([[0.0, 0, 0], [5, 0, 0], [0, 5, 0], [0, 0, 5]])
+    cloud = (centres.repeat_interleave(50, 0) + 0.1 * torch.randn(200, 3)).T[None]
+    chosen = farthest_point_sample(cloud, 4)[0]
+    assert chosen[0] == 0
+    assert sorted((chosen // 50).tolist()) == [0, 1, 2, 3]
+
+
+def test_ball_query_takes_the_first_points_in_index_order_and_pads_with_the_first():
+    cloud = _cloud(300)
+    centres = cloud[:, :, :5]
+    index = ball_query(centres, cloud, 0.2, 8)
+    for b in range(2):
+        for m in range(5):
+            inside = ((cloud[b] - centres[b, :, m : m + 1]).square().sum(0) < 0.04).nonzero()[:, 0]
+            expected = inside[:8].tolist()
+            expected += [expected[0]] * (8 - len(expected))
+            assert index[b, m].tolist() == expected
+
+
+def test_three_nn_interpolation_is_exact_at_the_sparse_points():
+    sparse = _cloud(50)
+    features = torch.randn(2, 4, 50)
+    assert torch.allclose(three_nn_interpolate(sparse, sparse, features), features, atol=1e-5)
+
+
+def test_pvcnn_predicts_noise_shaped_output_that_depends_on_the_timestep():
+    model = PVCNN2(width=0.25).eval()
+    points = 0.1 * torch.randn(2, 3, 256)
+    early, late = model(points, torch.tensor([0, 0])), model(points, torch.tensor([150, 150]))
+    assert early.shape == (2, 3, 256)
+    assert not torch.allclose(early, late)
+
+
+def test_score_of_an_exact_noise_estimate_points_to_the_clean_cloud():
+    diffusion = Diffusion()
+    clean = torch.randn(1, 3, 100)
+    t = 5
+    abar = diffusion.alphas_cumprod[t]
+    oracle = lambda x, t_b: (x - abar.sqrt() * clean) / (1 - abar).sqrt()
+    noisy = diffusion.add_noise(clean, torch.tensor([t]), torch.randn(1, 3, 100))
+    step = noisy + 0.5 * (1 - abar) * diffusion.score(oracle, noisy, t)
+    assert (step - abar.sqrt() * clean).norm() < (noisy - abar.sqrt() * clean).norm()
+    assert diffusion.alphas_cumprod[-1] < 0.01 and len(diffusion.betas) == 200
+    assert diffusion.sample(lambda x, t_b: torch.zeros_like(x), (1, 3, 10)).shape == (1, 3, 10)
