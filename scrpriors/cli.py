@@ -19,6 +19,7 @@ from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.pretrain.config import PretrainConfig
+from scrpriors.priors.diffusion_training import DiffusionTrainConfig
 
 SCENE_HELP = (
     "a scene folder: an ACE split (rgb/, poses/, calibration/[, depth/]), a 7-Scenes scene "
@@ -58,6 +59,9 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_synth(commands)
     _add_demo(commands)
     _add_pretrain_encoder(commands)
+    _add_train_diffusion_prior(commands)
+    _add_sample_prior(commands)
+    _add_evaluate_depth(commands)
     return parser
 
 
@@ -178,6 +182,60 @@ def _add_pretrain_encoder(commands: argparse._SubParsersAction) -> None:
     pretrain.set_defaults(run=_run_pretrain_encoder)
 
 
+def _add_train_diffusion_prior(commands: argparse._SubParsersAction) -> None:
+    train = commands.add_parser(
+        "train-diffusion-prior",
+        help="train the point-cloud diffusion prior (PVCNN2 DDPM) on indoor point clouds",
+        description="Train the DDPM noise estimator on point clouds: ScanNet scans (scans/<s>/<s>_vh_clean.ply), "
+        "the points.ply of `synth` scenes, or any .ply / .npz (array 'points') / .bin (float32 x y z r g b). "
+        "Each cloud is centred in x and y; samples of 5120 points are rotated, scaled U(0.5, 1.5), shifted "
+        "N(0, I) and scaled by 1/20. Writes OUT/checkpoint.pt and OUT/prior.pt (for --diffusion-prior); "
+        "running the same command again resumes.",
+    )
+    train.add_argument("sources", type=Path, nargs="+", metavar="SOURCE", help="point cloud files or folders")
+    train.add_argument("--out", type=Path, required=True, help="run folder")
+    train.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    add_config_options(train, DiffusionTrainConfig)
+    train.set_defaults(run=_run_train_diffusion_prior)
+
+
+def _add_sample_prior(commands: argparse._SubParsersAction) -> None:
+    sample = commands.add_parser(
+        "sample-prior",
+        help="draw point clouds from a diffusion prior and picture them",
+        description="Ancestral sampling (200 steps) from a diffusion prior; writes OUT/sample-XX.ply (metres) "
+        "and OUT/samples.png.",
+    )
+    sample.add_argument("--prior", default="rooms", help="shipped prior name or file (default: rooms)")
+    sample.add_argument("--out", type=Path, required=True, help="new folder for the samples")
+    sample.add_argument("--count", type=int, default=4, help="clouds to draw (default: 4)")
+    sample.add_argument("--points", type=int, default=5120, help="points per cloud (default: 5120)")
+    sample.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
+    sample.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    sample.set_defaults(run=_run_sample_prior)
+
+
+def _add_evaluate_depth(commands: argparse._SubParsersAction) -> None:
+    evaluate = commands.add_parser(
+        "evaluate-depth",
+        help="compare the depth of a map's scene coordinates with measured depth",
+        description="For every frame of SCENE (RGB-D, posed): the camera depth of the map's predicted scene "
+        "coordinates against measured depth: Abs Rel, Sq Rel, RMSE, RMSE log, delta < 1.25 / 1.25^2 / 1.25^3. "
+        "Predicted depths are clamped to 1..65535 mm so that none is dropped.",
+    )
+    evaluate.add_argument("map", type=Path, metavar="MAP", help="map file written by `map`")
+    evaluate.add_argument("scene", type=Path, metavar="SCENE", help=SCENE_HELP)
+    evaluate.add_argument(
+        "--depth-out",
+        type=Path,
+        help="new folder for one 16-bit PNG (mm) per frame at the prediction resolution: "
+        "PNG pixel (i, j) is image pixel (8j + 4, 8i + 4)",
+    )
+    evaluate.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    _add_scene_options(evaluate, "train")
+    evaluate.set_defaults(run=_run_evaluate_depth)
+
+
 def _run_map(args: argparse.Namespace) -> None:
     import torch
 
@@ -258,6 +316,35 @@ def _run_pretrain_encoder(args: argparse.Namespace) -> None:
         f"encoder after {result.step} of {config.steps} steps written to {result.weights} (record {result.record}); "
         f"held-out match precision {100 * result.precision:.1f} %"
     )
+
+
+def _run_train_diffusion_prior(args: argparse.Namespace) -> None:
+    from scrpriors.priors.diffusion_training import train_diffusion_prior
+    from scrpriors.runtime import resolve_device
+
+    config = replace(DiffusionTrainConfig(), **config_overrides(args, DiffusionTrainConfig))
+    result = train_diffusion_prior(args.sources, args.out, config, resolve_device(args.device))
+    print(f"diffusion prior after {result.step} of {config.steps} steps (loss {result.loss:.4f}) in {result.prior}")
+
+
+def _run_sample_prior(args: argparse.Namespace) -> None:
+    from scrpriors.priors.sampling import sample_prior
+    from scrpriors.runtime import resolve_device
+
+    picture = sample_prior(args.prior, args.out, args.count, args.points, args.seed, resolve_device(args.device))
+    print(f"{args.count} point clouds in {args.out}; picture {picture}")
+
+
+def _run_evaluate_depth(args: argparse.Namespace) -> None:
+    from scrpriors.eval.depth_evaluation import evaluate_depth
+
+    scene = _scene(args, args.scene)
+    metrics = evaluate_depth(args.map, scene, args.depth_out, args.device)
+    print(f"depth of {args.map}'s predictions on {len(scene)} frames of {args.scene}:")
+    print("| " + " | ".join(metrics) + " |\n" + "|---" * len(metrics) + "|")
+    print("| " + " | ".join(f"{value:.3f}" for value in metrics.values()) + " |")
+    if args.depth_out:
+        print(f"depth maps written to {args.depth_out}")
 
 
 def main(argv: list[str] | None = None) -> int:

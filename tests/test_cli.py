@@ -1,5 +1,7 @@
 import json
 
+import cv2
+import numpy as np
 import pytest
 
 from scrpriors.cli import main
@@ -29,6 +31,13 @@ def test_map_localize_and_fit_prior_from_the_command_line(data_dir, tmp_path, ca
     out = capsys.readouterr().out
     assert "5cm/5deg" in out and "ms per image" in out
     assert len(poses.read_text().splitlines()) == 6
+    depth_out = tmp_path / "depth"
+    assert main(["evaluate-depth", str(map_path), str(split), "--depth-out", str(depth_out)]) == 0
+    assert "abs_rel" in capsys.readouterr().out
+    pngs = sorted(depth_out.glob("*.png"))
+    assert len(pngs) == len(list((split / "rgb").iterdir()))
+    depth_mm = cv2.imread(str(pngs[0]), cv2.IMREAD_UNCHANGED)
+    assert depth_mm.dtype == np.uint16 and depth_mm.shape == (60, 80) and depth_mm.min() >= 1
     prior_file = tmp_path / "prior.json"
     assert main(["fit-depth-prior", str(split), "--out", str(prior_file)]) == 0
     prior = json.loads(prior_file.read_text())

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
 import torch
 
+from scrpriors.cli import main
+from scrpriors.data.synthetic.pointcloud import read_points
+from scrpriors.eval.depth_metrics import depth_metrics
 from scrpriors.nets.diffusion import Diffusion
 from scrpriors.nets.point_ops import (
     average_voxelize,
@@ -14,6 +19,8 @@ from scrpriors.nets.point_ops import (
     voxel_coordinates,
 )
 from scrpriors.nets.pvcnn import PVCNN2
+from scrpriors.priors.diffusion_model import load_diffusion_model
+from scrpriors.priors.point_clouds import find_point_clouds
 
 
 def _cloud(points: int, seed: int = 0) -> torch.Tensor:
@@ -74,3 +81,39 @@ def test_score_of_an_exact_noise_estimate_points_to_the_clean_cloud():
     assert (step - abar.sqrt() * clean).norm() < (noisy - abar.sqrt() * clean).norm()
     assert diffusion.alphas_cumprod[-1] < 0.01 and len(diffusion.betas) == 200
     assert diffusion.sample(lambda x, t_b: torch.zeros_like(x), (1, 3, 10)).shape == (1, 3, 10)
+
+
+def test_depth_metrics_closed_form_and_clamping():
+    measured = np.array([1.0, 2.0, 4.0, 0.0])
+    perfect = depth_metrics(measured.copy(), measured)
+    assert perfect["abs_rel"] == 0 and perfect["delta1"] == 1 and perfect["rmse_log"] == 0
+    behind = depth_metrics(np.array([1.0, 2.0, -3.0, 5.0]), measured)  # the 0 has no truth
+    assert behind["delta3"] == pytest.approx(2 / 3)
+    assert behind["abs_rel"] == pytest.approx((0 + 0 + (4 - 0.001) / 4) / 3)
+    with pytest.raises(ValueError, match="measured depth"):
+        depth_metrics(np.ones(3), np.zeros(3))
+
+
+def test_train_and_sample_a_tiny_prior_from_the_command_line(data_dir, tmp_path):
+    room = data_dir / "scannet-scene0000_00" / "scene0000_00.bin"
+    out = tmp_path / "prior"
+    args = ["train-diffusion-prior", str(room), "--out", str(out), "--width", "0.25", "--steps", "2"]
+    assert main([*args, "--batch-size", "1", "--points", "256", "--warmup-steps", "1"]) == 0
+    loaded = load_diffusion_model(out / "prior.pt")
+    assert loaded.record["steps"] == 2 and loaded.model.width == 0.25
+    samples = tmp_path / "samples"
+    assert main(["sample-prior", "--prior", str(out / "prior.pt"), "--out", str(samples), "--count", "2",
+                 "--points", "128"]) == 0  # fmt: skip
+    assert len(read_points(samples / "sample-01.ply")) == 128 and (samples / "samples.png").stat().st_size > 0
+
+
+def test_point_cloud_sources_are_found_and_errors_name_the_file(tmp_path):
+    (tmp_path / "scans" / "scene0001_00").mkdir(parents=True)
+    bad = tmp_path / "bad.bin"
+    bad.write_bytes(np.zeros(7, np.float32).tobytes())
+    with pytest.raises(ValueError, match="bad.bin: 7 float32 values"):
+        read_points(bad)
+    with pytest.raises(ValueError, match="no point clouds"):
+        find_point_clouds([tmp_path / "scans"])
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        find_point_clouds([tmp_path / "nowhere"])

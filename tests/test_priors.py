@@ -110,3 +110,34 @@ def test_fit_laplace_recovers_parameters():
     mu, b = fit_laplace(samples)
     assert mu == pytest.approx(2.1, abs=0.01)
     assert b == pytest.approx(0.7, abs=0.01)
+
+
+class NoiseIsThePoint(torch.nn.Module):
+    """eps_hat = x: its score -x / sqrt(1 - abar) points to the origin."""
+
+    def forward(self, x_b3n: torch.Tensor, t_b: torch.Tensor) -> torch.Tensor:
+        return x_b3n
+
+
+def test_diffusion_prior_schedule_follows_the_paper_scaled_to_the_run():
+    from scrpriors.mapping.diffusion_prior import DiffusionPrior
+
+    prior = DiffusionPrior(1.0, NoiseIsThePoint())
+    assert prior.timestep(1000, 5000) is None  # starts after 20 % of the iterations
+    assert prior.timestep(1002, 5000) is None  # and acts every 4th iteration
+    steps = [prior.timestep(i, 5000) for i in range(1004, 5001, 4)]
+    assert steps[0] == 9 and steps[-1] == 0 and steps == sorted(steps, reverse=True)
+    assert prior.warmup(1100, 5000) == pytest.approx(0.5) and prior.warmup(2000, 5000) == 1.0
+
+
+def test_diffusion_prior_moves_only_badly_reprojecting_points_along_the_score():
+    from scrpriors.mapping.diffusion_prior import DiffusionPrior
+
+    prior = DiffusionPrior(1.0, NoiseIsThePoint())
+    depth = torch.full((200,), 3.0)
+    pixels = torch.tensor([320.0, 240.0]).repeat(200, 1)
+    batch, coords = batch_at_depths(depth, pixels, iteration=3000, total=5000)
+    batch.reprojection_error_b = torch.where(torch.arange(200) < 100, 50.0, 5.0)
+    prior(batch).backward()
+    assert torch.all(coords.grad[100:] == 0)
+    assert torch.all(coords.grad[:100, 2] > 0)  # descent lowers z, toward the origin

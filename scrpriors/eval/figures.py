@@ -83,3 +83,19 @@ def frame_and_depth(path: Path, rgb: np.ndarray, depths_m: dict[str, np.ndarray]
         axis.axis("off")
     figure.colorbar(shown, ax=axes.tolist(), label="depth (m)", shrink=0.8)
     return _save(figure, path)
+
+
+def point_cloud_gallery(path: Path, clouds_n3: list[np.ndarray], title: str) -> Path:
+    """Each cloud in 3D, coloured by the coordinate with the least spread (height for rooms)."""
+    plt = _pyplot()
+    columns = min(4, len(clouds_n3))
+    rows = -(-len(clouds_n3) // columns)
+    figure = plt.figure(figsize=(3.2 * columns, 3.2 * rows))
+    for i, cloud in enumerate(clouds_n3):
+        axis = figure.add_subplot(rows, columns, i + 1, projection="3d")
+        flattest = int(np.argmin(cloud.std(0)))
+        axis.scatter(*cloud.T, c=cloud[:, flattest], s=0.3, cmap="viridis", linewidths=0)
+        axis.set_box_aspect(np.ptp(cloud, axis=0) + 1e-6)
+        axis.set_axis_off()
+    figure.suptitle(title)
+    return _save(figure, path)

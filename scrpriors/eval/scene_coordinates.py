@@ -14,16 +14,23 @@ def camera_depth(coords_world_n3: np.ndarray, cam_to_world: np.ndarray) -> np.nd
     return coords_world_n3 @ world_to_cam[2, :3] + world_to_cam[2, 3]
 
 
-def measured_coordinates(frame: Frame, pixels_n2: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """World points that the frame's depth map measures at `pixels_n2` (given in the
-    image of `intrinsics`, possibly resized), and a mask of pixels with valid depth."""
+def measured_depth(frame: Frame, pixels_n2: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) depth (metres, 0 where invalid) that the frame's depth map measures at
+    `pixels_n2`, given in the image of `intrinsics` (possibly resized), and those pixels
+    in the original image."""
     depth = frame.load_depth_m()
     original = frame.intrinsics
     u = pixels_n2[:, 0] * original.width / intrinsics.width
     v = pixels_n2[:, 1] * original.height / intrinsics.height
     rows = np.clip(np.round(v).astype(int), 0, depth.shape[0] - 1)
     cols = np.clip(np.round(u).astype(int), 0, depth.shape[1] - 1)
-    z = depth[rows, cols]
-    points_cam = backproject(u, v, z, original)
+    return depth[rows, cols], np.stack([u, v], 1)
+
+
+def measured_coordinates(frame: Frame, pixels_n2: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """World points that the frame's depth map measures at `pixels_n2` (given in the
+    image of `intrinsics`, possibly resized), and a mask of pixels with valid depth."""
+    z, original_pixels = measured_depth(frame, pixels_n2, intrinsics)
+    points_cam = backproject(original_pixels[:, 0], original_pixels[:, 1], z, frame.intrinsics)
     world = points_cam @ frame.cam_to_world[:3, :3].T + frame.cam_to_world[:3, 3]
     return world, z > 0

@@ -23,6 +23,7 @@ class MappingConfig:
     prior_weight: float | None = setting(None, "weight of the prior term; default: the paper's for that prior")
     loss_structure: str = setting("auto", "'ace', 'probabilistic', or 'auto' (the paper's choice for the prior)")
     depth_prior: str | None = setting(None, "Laplace depth prior file from fit-depth-prior; overrides --laplace-mu/-b")
+    diffusion_prior: str = setting("rooms", "diffusion prior for --prior diffusion: a shipped name or a file")
     laplace_mu: float = setting(1.73, "location of the Laplace depth prior, metres")
     laplace_b: float = setting(0.6, "scale of the Laplace depth prior, metres")
     buffer_size: int = setting(8_000_000, "encoder features in the training buffer")

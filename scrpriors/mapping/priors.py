@@ -131,11 +131,13 @@ PRIORS: dict[str, PriorSpec] = {
     "laplace-wd": PriorSpec(0.1, "probabilistic", "Wasserstein distance of depths to Laplace(mu, b)"),
     "rgbd-laplace": PriorSpec(1.0, "probabilistic", "Laplace NLL centred at measured depth, b' = 0.1 m"),
     "dsac-rgbd": PriorSpec(1.0, "ace", "DSAC* RGB-D baseline: distance to depth-derived coordinates"),
+    "diffusion": PriorSpec(4000.0, "ace", "score of a point-cloud DDPM (--diffusion-prior), from 20% of training"),
 }
 
 
-def build_prior(name: str, weight: float | None, mu: float, b: float) -> Prior | None:
-    """The prior called `name` with `weight` (None: the paper's) and Laplace (mu, b)."""
+def build_prior(name: str, weight: float | None, mu: float, b: float, diffusion_prior: str = "rooms") -> Prior | None:
+    """The prior called `name` with `weight` (None: the paper's), Laplace (mu, b), and the
+    diffusion model `diffusion_prior` (a shipped name or a file)."""
     if name not in PRIORS:
         raise ValueError(f"unknown prior {name!r}; choose one of {', '.join(PRIORS)}")
     weight = PRIORS[name].default_weight if weight is None else weight
@@ -147,4 +149,9 @@ def build_prior(name: str, weight: float | None, mu: float, b: float) -> Prior |
         return LaplaceWassersteinPrior(weight, mu, b)
     if name == "rgbd-laplace":
         return RGBDLaplacePrior(weight)
+    if name == "diffusion":
+        from scrpriors.mapping.diffusion_prior import DiffusionPrior
+        from scrpriors.priors.diffusion_model import load_diffusion_model
+
+        return DiffusionPrior(weight, load_diffusion_model(diffusion_prior).model)
     return DSACRGBDPrior(weight)

@@ -48,7 +48,7 @@ def _prior_and_structure(config: MappingConfig) -> tuple[Prior | None, str]:
     if config.depth_prior is not None:
         fitted = load_depth_prior(Path(config.depth_prior))
         mu, b = fitted.mu, fitted.b
-    prior = build_prior(config.prior, config.prior_weight, mu, b)
+    prior = build_prior(config.prior, config.prior_weight, mu, b, config.diffusion_prior)
     structure = config.loss_structure
     if structure == "auto":
         structure = PRIORS[config.prior].default_structure

@@ -7,7 +7,6 @@ import logging
 import platform
 import shlex
 import sys
-import time
 from dataclasses import asdict, dataclass
 from datetime import date
 from pathlib import Path
@@ -26,6 +25,7 @@ from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.pretrain.losses import coordinate_loss, descriptor_loss, match_precision
 from scrpriors.pretrain.pairs import Pair, photo_pair, room_pair
 from scrpriors.pretrain.views import RoomViews, load_rooms
+from scrpriors.run_clock import RunClock
 from scrpriors.runtime import autocast
 
 logger = logging.getLogger(__name__)
@@ -206,15 +206,12 @@ def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) ->
     run.heads.to(device)
     if not run.history:
         run.history.append({"step": 0, **_validate(run.encoder, validation, device)})
-    session_start = last_save = time.perf_counter()
+    clock = RunClock(run.seconds, config.checkpoint_minutes, config.max_minutes)
     size = (config.height, config.width)
     progress = tqdm(total=config.steps, initial=run.step, desc="pretrain", unit="step", disable=None)
 
     def save() -> None:
-        nonlocal last_save
-        now = time.perf_counter()
-        run.seconds += now - last_save
-        last_save = now
+        run.seconds = clock.saved()
         _save(run, out, rooms, config)
 
     try:
@@ -241,9 +238,8 @@ def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) ->
                 losses = {"descriptor_loss": descriptor.item(), "coordinate_m": coordinate.item()}
                 run.history.append({"step": run.step, **losses, **_validate(run.encoder, validation, device)})
                 logger.info("validation %s", run.history[-1])
-            now = time.perf_counter()
-            out_of_time = config.max_minutes is not None and (now - session_start) / 60 >= config.max_minutes
-            if (now - last_save) / 60 >= config.checkpoint_minutes or out_of_time or run.step == config.steps:
+            out_of_time = clock.out_of_time()
+            if clock.checkpoint_due() or out_of_time or run.step == config.steps:
                 save()
                 if out_of_time:
                     logger.warning("stopping at step %d after --max-minutes; run again to resume", run.step)

@@ -25,10 +25,29 @@ def write_ply(path: Path, points_n3: np.ndarray, colours_n3: np.ndarray) -> Path
     return write_atomically(path, lambda tmp: tmp.write_bytes(cloud.export(file_type="ply")))
 
 
+POINT_FILES = (".ply", ".npz", ".bin")
+
+
 def read_points(path: Path) -> np.ndarray:
-    """(N, 3) float32 xyz of a .ply (vertices) or .npz (`points`) file."""
+    """(N, 3) float32 xyz of a .ply (vertices), .npz (`points`) or .bin file (float32 x, y,
+    z, r, g, b per point, as mmdetection3d stores ScanNet rooms)."""
     path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: point cloud not found")
     if path.suffix == ".npz":
-        return np.load(path)["points"].astype(np.float32)
-    loaded = trimesh.load(path, process=False)
-    return np.asarray(loaded.vertices, dtype=np.float32)
+        with np.load(path) as data:
+            if "points" not in data:
+                raise ValueError(f"{path}: no 'points' array (found {', '.join(data.files)})")
+            points = data["points"][:, :3].astype(np.float32)
+    elif path.suffix == ".bin":
+        values = np.fromfile(path, dtype="<f4")
+        if values.size % 6:
+            raise ValueError(f"{path}: {values.size} float32 values are not 6 per point (x, y, z, r, g, b)")
+        points = values.reshape(-1, 6)[:, :3].copy()
+    elif path.suffix == ".ply":
+        points = np.asarray(trimesh.load(path, process=False).vertices, dtype=np.float32)
+    else:
+        raise ValueError(f"{path}: not a point cloud file ({', '.join(POINT_FILES)})")
+    if len(points) == 0 or not np.isfinite(points).all():
+        raise ValueError(f"{path}: empty point cloud or non-finite coordinates")
+    return points

@@ -1,0 +1,52 @@
+"""`evaluate-depth`: the depth of a map's scene coordinates in each frame's camera,
+compared with measured depth, and optionally written as 16-bit PNGs."""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from scrpriors.atomic import atomic_folder
+from scrpriors.data.scene import DatasetError, Scene
+from scrpriors.eval.depth_metrics import MAX_DEPTH_M, MIN_DEPTH_M, depth_metrics
+from scrpriors.eval.scene_coordinates import camera_depth, measured_depth
+from scrpriors.localize.localizer import ScenePredictor
+from scrpriors.nets.encoder import OUTPUT_STRIDE
+
+
+def _write_depth_png(path: Path, depth_hw: np.ndarray) -> None:
+    depth_mm = np.round(np.clip(depth_hw, MIN_DEPTH_M, MAX_DEPTH_M) * 1000).astype(np.uint16)
+    if not cv2.imwrite(str(path), depth_mm):
+        raise OSError(f"{path}: could not write depth image")
+
+
+def _png_name(frame_name: str) -> str:
+    """'seq-01/frame-000000.color.png' -> 'seq-01_frame-000000.color'."""
+    return str(Path(frame_name.replace("/", "_")).with_suffix(""))
+
+
+def evaluate_depth(
+    map_path: Path, scene: Scene, depth_out: Path | None = None, device: str = "auto"
+) -> dict[str, float]:
+    """Metrics over all frames' predictions (pooled); PNGs named after the frames in
+    `depth_out`, one value per prediction: PNG pixel (i, j) is image pixel (8j + 4, 8i + 4)."""
+    if not scene.has_depth:
+        raise DatasetError(f"{scene.root}: evaluate-depth needs frames with measured depth")
+    if any(frame.cam_to_world is None for frame in scene.frames):
+        raise DatasetError(f"{scene.root}: evaluate-depth needs the frames' poses")
+    predictor = ScenePredictor(map_path, device=device)
+    predicted, measured = [], []
+    with atomic_folder(depth_out) if depth_out else contextlib.nullcontext() as folder:
+        for frame in tqdm(scene.frames, desc="depth", unit="img", leave=False, disable=None):
+            pixels_n2, coords_n3, intrinsics = predictor.predict(frame)
+            depth_n = camera_depth(coords_n3, frame.cam_to_world)
+            predicted.append(depth_n)
+            measured.append(measured_depth(frame, pixels_n2, intrinsics)[0])
+            if folder is not None:
+                rows, cols = intrinsics.height // OUTPUT_STRIDE, intrinsics.width // OUTPUT_STRIDE
+                _write_depth_png(folder / f"{_png_name(frame.name)}.png", depth_n.reshape(rows, cols))
+    return depth_metrics(np.concatenate(predicted), np.concatenate(measured))

@@ -1,0 +1,151 @@
+"""`train-diffusion-prior`: fit the PVCNN2 noise estimator to indoor point clouds; resumable."""
+
+from __future__ import annotations
+
+import logging
+import platform
+import shlex
+import sys
+from dataclasses import asdict, dataclass
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from scrpriors.atomic import write_atomically
+from scrpriors.nets.diffusion import Diffusion
+from scrpriors.nets.pvcnn import PVCNN2
+from scrpriors.priors.diffusion_model import save_diffusion_model
+from scrpriors.priors.point_clouds import find_point_clouds, load_centred, training_sample
+from scrpriors.run_clock import RunClock
+from scrpriors.runtime import autocast
+from scrpriors.settings import setting
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DiffusionTrainConfig:
+    """How `train-diffusion-prior` trains."""
+
+    width: float = setting(0.5, "PVCNN2 channel width relative to the paper's (1.0: 27.6M parameters)")
+    steps: int = setting(20_000, "optimisation steps; the learning rate decays linearly to 0 at this step")
+    batch_size: int = setting(4, "point clouds per step (the paper: 16)")
+    points: int = setting(5120, "points per cloud")
+    lr: float = setting(2e-4, "peak learning rate (AdamW)")
+    warmup_steps: int = setting(1000, "steps of linear learning-rate warm-up")
+    grad_clip: float = setting(10.0, "gradient norm clipping")
+    checkpoint_minutes: float = setting(10.0, "minutes between checkpoints")
+    max_minutes: float | None = setting(None, "stop (after a checkpoint) once this many minutes have passed")
+    seed: int = setting(0, "seed of initialisation, sampling and augmentation")
+
+
+@dataclass(frozen=True)
+class DiffusionTrainResult:
+    prior: Path
+    step: int
+    loss: float
+    """Mean denoising loss over the last 100 steps."""
+
+
+def _learning_rate(step: int, config: DiffusionTrainConfig) -> float:
+    warmup = min(1.0, (step + 1) / config.warmup_steps)
+    return config.lr * warmup * max(0.0, 1.0 - step / config.steps)
+
+
+def _record(sources: list[Path], config: DiffusionTrainConfig, state: dict) -> dict:
+    return {
+        "what": "PVCNN2 noise estimator of a DDPM (T = 200, linear betas 1e-4..0.05) over indoor point clouds",
+        "command": shlex.join(["scrpriors", *sys.argv[1:]]),
+        "clouds": len(sources),
+        "sources": sorted({str(p.parent) for p in sources})[:20],
+        "steps": state["step"],
+        "wall_time_hours": round(state["seconds"] / 3600, 3),
+        "loss_last_100": float(np.mean(state["losses"][-100:])) if state["losses"] else None,
+        "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
+        "torch": torch.__version__,
+        "date": str(date.today()),
+        "config": asdict(config),
+    }
+
+
+def train_diffusion_prior(
+    sources: list[Path], out: Path, config: DiffusionTrainConfig, device: torch.device
+) -> DiffusionTrainResult:
+    """Train (or resume) in `out`: checkpoint.pt, and prior.pt loadable by `--diffusion-prior`."""
+    out = Path(out)
+    files = find_point_clouds(sources)
+    rng = np.random.default_rng(config.seed)
+    clouds = [load_centred(path, rng) for path in tqdm(files, desc="point clouds", unit="cloud", disable=None)]
+    logger.info("%d point clouds, %d points in all", len(clouds), sum(map(len, clouds)))
+    torch.manual_seed(config.seed)
+    model = PVCNN2(width=config.width).to(device).train()
+    diffusion = Diffusion().to(device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr)
+    state = {"step": 0, "seconds": 0.0, "losses": []}
+    checkpoint = out / "checkpoint.pt"
+    if checkpoint.is_file():
+        saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
+        if saved["width"] != config.width:
+            raise ValueError(f"{checkpoint}: trained with --width {saved['width']}; resume with the same width")
+        model.load_state_dict(saved["model"])
+        optimizer.load_state_dict(saved["optimizer"])
+        rng.bit_generator.state = saved["numpy_rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        state = saved["state"]
+        logger.info("resuming from step %d of %d (%s)", state["step"], config.steps, checkpoint)
+    clock = RunClock(state["seconds"], config.checkpoint_minutes, config.max_minutes)
+
+    def save() -> None:
+        state["seconds"] = clock.saved()
+        payload = {
+            "width": config.width,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "numpy_rng": rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "state": state,
+        }
+        write_atomically(checkpoint, lambda path: torch.save(payload, path))
+        save_diffusion_model(out / "prior.pt", model, _record(files, config, state))
+
+    progress = tqdm(total=config.steps, initial=state["step"], desc="diffusion prior", unit="step", disable=None)
+    try:
+        while state["step"] < config.steps:
+            for group in optimizer.param_groups:
+                group["lr"] = _learning_rate(state["step"], config)
+            batch = np.stack(
+                [
+                    training_sample(clouds[rng.integers(len(clouds))], config.points, rng)
+                    for _ in range(config.batch_size)
+                ]
+            )
+            with autocast(device):
+                loss = diffusion.loss(model, torch.from_numpy(batch).to(device))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            optimizer.step()
+            state["step"] += 1
+            state["losses"].append(loss.item())
+            progress.update()
+            if state["step"] % 50 == 0:
+                recent = float(np.mean(state["losses"][-50:]))
+                progress.set_postfix(loss=f"{recent:.4f}")
+                logger.info("step %d loss %.4f", state["step"], recent)
+            out_of_time = clock.out_of_time()
+            if clock.checkpoint_due() or out_of_time or state["step"] == config.steps:
+                save()
+                if out_of_time:
+                    logger.warning("stopping at step %d after --max-minutes; run again to resume", state["step"])
+                    break
+    except KeyboardInterrupt:
+        save()
+        raise
+    progress.close()
+    if not (out / "prior.pt").is_file():
+        save()
+    recent = float(np.mean(state["losses"][-100:])) if state["losses"] else float("nan")
+    return DiffusionTrainResult(out / "prior.pt", state["step"], recent)
