@@ -6,6 +6,7 @@ For the frames of SCENE (with depth): % of predicted coordinates within 10 cm an
 the depth-measured point at the same pixel, the median distance, and the Abs Rel of the
 predicted camera depth.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -93,3 +93,8 @@ def test_pretraining_resumes_to_the_same_weights_and_cli_writes_loadable_weights
     assert identity.sha256 and encoder(torch.zeros(1, 1, 32, 32)).shape == (1, 512, 4, 4)
     with pytest.raises(ValueError, match="checkpoint.pt.*frames_per_room"):
         pretrain_encoder(tmp_path / "resumed", replace(TINY, frames_per_room=13), device)
+
+
+def test_image_sizes_off_the_feature_grid_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="multiples of 8"):
+        pretrain_encoder(tmp_path, replace(TINY, width=100), torch.device("cpu"))

@@ -134,10 +134,11 @@ def test_diffusion_prior_moves_only_badly_reprojecting_points_along_the_score():
     from scrpriors.mapping.diffusion_prior import DiffusionPrior
 
     prior = DiffusionPrior(1.0, NoiseIsThePoint())
-    depth = torch.full((200,), 3.0)
+    depth = torch.linspace(2.0, 4.0, 200)
     pixels = torch.tensor([320.0, 240.0]).repeat(200, 1)
     batch, coords = batch_at_depths(depth, pixels, iteration=3000, total=5000)
-    batch.reprojection_error_b = torch.where(torch.arange(200) < 100, 50.0, 5.0)
+    batch.reprojection_error_b = torch.where(torch.arange(200) % 2 == 0, 50.0, 5.0)
     prior(batch).backward()
-    assert torch.all(coords.grad[100:] == 0)
-    assert torch.all(coords.grad[:100, 2] > 0)  # descent lowers z, toward the origin
+    assert torch.all(coords.grad[1::2] == 0)
+    # The score acts on the centred cloud: descent draws the far points in, the near ones out.
+    assert torch.equal(torch.sign(coords.grad[::2, 2]), torch.sign(depth[::2] - depth.mean()))

@@ -20,8 +20,9 @@ def measured_depth(frame: Frame, pixels_n2: np.ndarray, intrinsics: Intrinsics) 
     in the original image."""
     depth = frame.load_depth_m()
     original = frame.intrinsics
-    u = pixels_n2[:, 0] * original.width / intrinsics.width
-    v = pixels_n2[:, 1] * original.height / intrinsics.height
+    # The resize factor, not the width ratio: the resized image may also have been cropped.
+    u = pixels_n2[:, 0] * original.fx / intrinsics.fx
+    v = pixels_n2[:, 1] * original.fy / intrinsics.fy
     rows = np.clip(np.round(v).astype(int), 0, depth.shape[0] - 1)
     cols = np.clip(np.round(u).astype(int), 0, depth.shape[1] - 1)
     return depth[rows, cols], np.stack([u, v], 1)

@@ -2,7 +2,11 @@
 timestep nudges the batch's scene coordinates toward plausible room layouts.
 
 Its loss is a surrogate, -mean_i <score_i, x_i>, whose gradient is the (normalised) score
-itself; the trainer treats it like any other prior.
+itself; the trainer treats it like any other prior. Unlike the reference, which feeds the
+world coordinates as they are, the subsampled cloud is centred on its mean first: the
+model's input features are the raw coordinates, it was trained on rooms centred within
+~1 m of the origin, and a dataset's world origin can be metres away. A translation does
+not change the score, so nothing is mapped back.
 """
 
 from __future__ import annotations
@@ -52,9 +56,11 @@ class DiffusionPrior(Prior):
         if t is None:
             return coords.sum() * 0.0
         self.model.to(coords.device)
-        chosen = torch.randperm(batch.size, device=coords.device)[:POINTS]
+        generator = torch.Generator().manual_seed(batch.iteration)  # a resumed run draws the same points
+        chosen = torch.randperm(batch.size, generator=generator)[:POINTS].to(coords.device)
         points_n3 = coords[chosen].float() * POINT_SCALE
-        score_n3 = self.diffusion.to(coords.device).score(self.model, points_n3.detach().T[None], t)[0].T
+        centred_n3 = (points_n3 - points_n3.mean(0)).detach()
+        score_n3 = self.diffusion.to(coords.device).score(self.model, centred_n3.T[None], t)[0].T
         score_n3 = score_n3 / score_n3.norm().clamp(min=1e-12)
         pushed_n = (batch.reprojection_error_b[chosen] > MIN_REPROJECTION_ERROR).float()
         surrogate = -((score_n3 * points_n3).sum(1) * pushed_n).mean()

@@ -16,7 +16,8 @@ def _sample_at_pixels(features_chw: torch.Tensor, pixels_n2: torch.Tensor) -> to
     _, rows, cols = features_chw.shape
     cell = (pixels_n2 - OUTPUT_STRIDE // 2) / OUTPUT_STRIDE
     grid = torch.stack([cell[:, 0] / (cols - 1), cell[:, 1] / (rows - 1)], 1) * 2 - 1
-    sampled = F.grid_sample(features_chw[None], grid[None, :, None], align_corners=True)
+    # Matches within 4 px of the border lie outside the cell centres: clamp, not zeros.
+    sampled = F.grid_sample(features_chw[None], grid[None, :, None], align_corners=True, padding_mode="border")
     return sampled[0, :, :, 0].T
 
 

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically, write_text_atomically
 from scrpriors.data.synthetic.textures import PHOTOS
-from scrpriors.nets.encoder import Encoder, load_encoder
+from scrpriors.nets.encoder import OUTPUT_STRIDE, Encoder, load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import normalise
 from scrpriors.pretrain.config import PretrainConfig
@@ -86,6 +86,7 @@ class _Run:
             "optimizer": self.optimizer.state_dict(),
             "numpy_rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
             "data": {name: getattr(self.config, name) for name in DATA_SETTINGS},
         }
 
@@ -102,6 +103,8 @@ class _Run:
         self.step, self.seconds, self.history = state["step"], state["seconds"], state["history"]
         self.rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
+        if state.get("cuda_rng") and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
         for group, peak in zip(self.optimizer.param_groups, (self.config.lr, self.config.head_lr), strict=True):
             group["peak"] = peak
 
@@ -193,6 +196,10 @@ def _save(run: _Run, out: Path, rooms: list[RoomViews], config: PretrainConfig) 
 def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) -> PretrainResult:
     """Train (or resume training) in `out`; writes checkpoint.pt, encoder.pt and encoder.json."""
     out = Path(out)
+    if config.width % OUTPUT_STRIDE or config.height % OUTPUT_STRIDE:
+        raise ValueError(
+            f"--width and --height must be multiples of {OUTPUT_STRIDE}, not {config.width}x{config.height}"
+        )
     seeds = list(range(config.first_seed, config.first_seed + config.rooms))
     rooms = load_rooms(out / "views", seeds, config)
     held_out = load_rooms(out / "views", [seeds[-1] + 1 + i for i in range(config.validation_rooms)], config)

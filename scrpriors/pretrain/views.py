@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,6 +60,13 @@ def render_room(seed: int, config: PretrainConfig) -> RoomViews:
     return RoomViews(seed, np.stack(gray), np.stack(depth), np.stack(poses), focal)
 
 
+def _render_settings(config: PretrainConfig) -> str:
+    """What a cached render depends on besides its seed, for its file name."""
+    settings = (config.min_focal_ratio, config.max_focal_ratio, tuple(VARIANT_SHARES.items()))
+    digest = hashlib.sha256(repr(settings).encode()).hexdigest()[:8]
+    return f"{config.width}x{config.height}-{config.frames_per_room}-{digest}"
+
+
 def _save(path: Path, views: RoomViews) -> None:
     with open(path, "wb") as file:  # a file object, so that numpy does not append ".npz"
         np.savez(file, gray=views.gray, depth=views.depth, cam_to_world=views.cam_to_world, focal=views.focal)
@@ -69,7 +77,7 @@ def load_rooms(folder: Path, seeds: list[int], config: PretrainConfig) -> list[R
     folder.mkdir(parents=True, exist_ok=True)
     rooms = []
     for seed in tqdm(seeds, desc="rooms", unit="room", disable=None):
-        path = folder / f"room-{seed:06d}-{config.width}x{config.height}-{config.frames_per_room}.npz"
+        path = folder / f"room-{seed:06d}-{_render_settings(config)}.npz"
         if not path.is_file():
             write_atomically(path, lambda target, seed=seed: _save(target, render_room(seed, config)))
         with np.load(path) as data:

@@ -94,6 +94,8 @@ def train_diffusion_prior(
         optimizer.load_state_dict(saved["optimizer"])
         rng.bit_generator.state = saved["numpy_rng"]
         torch.set_rng_state(saved["torch_rng"])
+        if saved["cuda_rng"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(saved["cuda_rng"])
         state = saved["state"]
         logger.info("resuming from step %d of %d (%s)", state["step"], config.steps, checkpoint)
     clock = RunClock(state["seconds"], config.checkpoint_minutes, config.max_minutes)
@@ -106,6 +108,7 @@ def train_diffusion_prior(
             "optimizer": optimizer.state_dict(),
             "numpy_rng": rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
             "state": state,
         }
         write_atomically(checkpoint, lambda path: torch.save(payload, path))

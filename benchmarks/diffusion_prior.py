@@ -1,0 +1,69 @@
+"""Does the diffusion prior know a real room? Denoising loss at small timesteps on the
+ScanNet room of ../shared/data, against the same room with its points replaced by
+uniform noise in its bounding box, and with 20 % of its points displaced by N(0, 0.5 m).
+
+    python benchmarks/diffusion_prior.py [--prior rooms] [--draws 16] [--max-t 10]
+
+Lower is more plausible. Every variant sees the same subsamples, rotations, timesteps
+and noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scrpriors.nets.diffusion import Diffusion
+from scrpriors.priors.diffusion_model import load_diffusion_model
+from scrpriors.priors.point_clouds import load_centred, training_sample
+from scrpriors.runtime import autocast
+
+ROOM = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scannet-scene0000_00" / "scene0000_00.bin"
+
+
+def variants(room_n3: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    low, high = room_n3.min(0), room_n3.max(0)
+    displaced = room_n3.copy()
+    moved = rng.random(len(room_n3)) < 0.2
+    displaced[moved] += rng.normal(0, 0.5, (int(moved.sum()), 3)).astype(np.float32)
+    return {
+        "real room": room_n3,
+        "20% displaced N(0, 0.5 m)": displaced,
+        "uniform in bounding box": rng.uniform(low, high, room_n3.shape).astype(np.float32),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--prior", default="rooms")
+    parser.add_argument("--draws", type=int, default=16, help="subsamples (each with its own rotation and noise)")
+    parser.add_argument("--max-t", type=int, default=10, help="timesteps 0 .. max-t - 1 are averaged")
+    args = parser.parse_args()
+    loaded = load_diffusion_model(args.prior)
+    diffusion = Diffusion()
+    device = torch.device("cpu")
+    rng = np.random.default_rng(0)
+    clouds = variants(load_centred(ROOM, rng), rng)
+    losses = {name: [] for name in clouds}
+    for draw in range(args.draws):
+        for name, cloud in clouds.items():
+            sample_rng = np.random.default_rng(draw)  # same subsample indices, rotation, scale, shift
+            x0 = torch.from_numpy(training_sample(cloud, 5120, sample_rng))[None]
+            torch.manual_seed(draw)
+            t = torch.tensor([draw % args.max_t])
+            with torch.no_grad(), autocast(device):
+                losses[name].append(diffusion.loss(loaded.model, x0, t).item())
+    print(
+        f"prior {args.prior} ({loaded.record.get('steps')} steps), {ROOM.name}, {args.draws} draws, t < {args.max_t}\n"
+    )
+    print("| cloud | denoising loss (mean +- s.e.) |")
+    print("|---|---|")
+    for name, values in losses.items():
+        print(f"| {name} | {np.mean(values):.4f} +- {np.std(values) / np.sqrt(len(values)):.4f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""RedKitchen b100 with fewer mapping frames: relocalization accuracy and the depth error
+of the mapping frames' scene coordinates, per prior, and the mapping time of each.
+
+    python benchmarks/sparse_mapping.py [--rates 1 5 20 50] [--priors none laplace-nll laplace-wd diffusion]
+
+Mapping uses every RATE-th of the 500 mapping frames; the 500 queries stay. Rows
+accumulate in OUT/sparse.json (re-running a (rate, prior) replaces its row).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from redkitchen import prepare
+
+from scrpriors.data import load_scene
+from scrpriors.eval.depth_evaluation import evaluate_depth
+from scrpriors.localize.localizer import LocalizeConfig, localize_scene
+from scrpriors.mapping.config import config_from_preset
+from scrpriors.mapping.trainer import map_scene
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("runs/redkitchen-b100"))
+    parser.add_argument("--rates", type=int, nargs="+", default=[1, 5, 20, 50])
+    parser.add_argument("--priors", nargs="+", default=["none", "laplace-nll", "laplace-wd", "diffusion"])
+    parser.add_argument("--preset", default="cpu")
+    args = parser.parse_args()
+    mapping_folder, query_folder = prepare(args.out)
+    query = load_scene(query_folder)
+    results_path = args.out / "sparse.json"
+    rows = json.loads(results_path.read_text()) if results_path.is_file() else []
+    for rate in args.rates:
+        mapping = load_scene(mapping_folder, frames=f"every:{rate}")
+        for prior in args.priors:
+            map_path = args.out / f"sparse-{rate}-{prior}.map.pt"
+            start = time.perf_counter()
+            map_scene(mapping, map_path, config_from_preset(args.preset, prior=prior))
+            minutes = (time.perf_counter() - start) / 60
+            summary = localize_scene(map_path, query, LocalizeConfig()).summary
+            depth = evaluate_depth(map_path, mapping)
+            row = {"rate": rate, "frames": len(mapping), "prior": prior, "map_minutes": minutes}
+            row |= {"5cm5deg": summary.percent_within["5cm/5deg"], "10cm5deg": summary.percent_within["10cm/5deg"]}
+            row |= depth
+            rows = [r for r in rows if (r["rate"], r["prior"]) != (rate, prior)] + [row]
+            results_path.write_text(json.dumps(rows, indent=2))
+            print(json.dumps(row), flush=True)
+    header = ["every", "frames", "prior", "map min", "5cm/5deg %", "10cm/5deg %", "Abs Rel", "Sq Rel", "RMSE"]
+    header += ["RMSE log", "d<1.25", "d<1.25^2", "d<1.25^3"]
+    print("\n| " + " | ".join(header) + " |\n" + "|---" * len(header) + "|")
+    for r in sorted(rows, key=lambda r: (r["rate"], args.priors.index(r["prior"]) if r["prior"] in args.priors else 9)):
+        cells = [str(r["rate"]), str(r["frames"]), r["prior"], f"{r['map_minutes']:.1f}", f"{r['5cm5deg']:.1f}"]
+        cells += [f"{r['10cm5deg']:.1f}"] + [f"{r[k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log")]
+        cells += [f"{100 * r[k]:.1f}" for k in ("delta1", "delta2", "delta3")]
+        print("| " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
