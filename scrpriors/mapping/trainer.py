@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically
@@ -57,9 +58,12 @@ def _prior_and_structure(config: MappingConfig) -> tuple[Prior | None, str]:
     return prior, structure
 
 
-def _fingerprint(scene: Scene, config: MappingConfig) -> str:
+def _fingerprint(scene: Scene, config: MappingConfig, encoder: EncoderIdentity) -> str:
+    """What an interrupted run must share to be resumed; the encoder by its weights, since
+    a name such as 'scrpriors' outlives a change of the shipped weights."""
     settings = {k: v for k, v in asdict(config).items() if k not in ("checkpoint_seconds", "device")}
-    payload = json.dumps({"config": settings, "frames": [f.name for f in scene.frames]}, sort_keys=True)
+    frames = [f.name for f in scene.frames]
+    payload = json.dumps({"config": settings, "frames": frames, "encoder": encoder.sha256}, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
@@ -109,18 +113,22 @@ class _Checkpoints:
 
 
 def _buffer(
-    checkpoints: _Checkpoints, scene: Scene, config: MappingConfig, use_depth: bool, device: torch.device
-) -> tuple[TrainingBuffer, EncoderIdentity, float]:
+    checkpoints: _Checkpoints,
+    scene: Scene,
+    config: MappingConfig,
+    encoder: nn.Module,
+    use_depth: bool,
+    device: torch.device,
+) -> tuple[TrainingBuffer, float]:
     """The saved buffer of an interrupted run, or a new one; and the seconds spent building it."""
-    encoder, identity = load_encoder(config.encoder)
     if checkpoints.buffer_path.is_file():
         logger.info("resuming with the saved buffer in %s", checkpoints.folder)
-        return TrainingBuffer.load(checkpoints.buffer_path), identity, 0.0
+        return TrainingBuffer.load(checkpoints.buffer_path), 0.0
     start = time.perf_counter()
     encoder = encoder.to(device, memory_format=torch.channels_last)
     buffer = build_buffer(scene, encoder, config, use_depth, device, np.random.default_rng(config.seed))
     write_atomically(checkpoints.buffer_path, buffer.save)
-    return buffer, identity, time.perf_counter() - start
+    return buffer, time.perf_counter() - start
 
 
 class _Optimisation:
@@ -189,9 +197,10 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     _check_scene(scene, prior)
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
-    checkpoints = _Checkpoints(map_path, _fingerprint(scene, config))
+    encoder, encoder_identity = load_encoder(config.encoder)
+    checkpoints = _Checkpoints(map_path, _fingerprint(scene, config, encoder_identity))
     use_depth = prior is not None and prior.needs_depth
-    buffer, encoder_identity, buffer_seconds = _buffer(checkpoints, scene, config, use_depth, device)
+    buffer, buffer_seconds = _buffer(checkpoints, scene, config, encoder, use_depth, device)
     buffer = buffer.to(device)
 
     centres = np.stack([frame.cam_to_world[:3, 3] for frame in scene.frames])

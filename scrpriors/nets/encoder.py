@@ -87,6 +87,15 @@ def _he_initialise(encoder: Encoder) -> None:
             nn.init.zeros_(module.bias)
 
 
+def random_encoder(seed: int) -> Encoder:
+    """A He-initialised encoder, the same for the same seed; the global RNG is untouched."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        encoder = Encoder()
+        _he_initialise(encoder)
+    return encoder
+
+
 def load_encoder(source: str | Path) -> tuple[nn.Module, EncoderIdentity]:
     """An encoder from a state-dict file, 'scrpriors' for the shipped weights, 'random[:SEED]'
     for a seeded random init, or 'dense-sift' for the training-free dense RootSIFT features."""
@@ -101,18 +110,15 @@ def load_encoder(source: str | Path) -> tuple[nn.Module, EncoderIdentity]:
         return DenseSift().eval(), EncoderIdentity(source, identity)
     if source.startswith("random"):
         seed = int(source.partition(":")[2] or 0)
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            encoder = Encoder()
-            _he_initialise(encoder)
+        encoder = random_encoder(seed)
         source = f"random:{seed}"
         logger.warning("using a randomly initialised encoder (%s): accuracy will be poor", source)
     else:
         path = Path(source)
         if not path.is_file():
             raise FileNotFoundError(
-                f"{path}: encoder weights not found; pass --encoder with the path to a state "
-                "dict such as ace_encoder_pretrained.pt, or 'random' for an untrained encoder"
+                f"{path}: encoder weights not found; pass --encoder scrpriors (the shipped weights), the "
+                "path to a state dict such as ace_encoder_pretrained.pt, dense-sift, or random[:SEED]"
             )
         encoder = Encoder()
         state = torch.load(path, map_location="cpu", weights_only=True)

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically, write_text_atomically
 from scrpriors.data.synthetic.textures import PHOTOS
-from scrpriors.nets.encoder import OUTPUT_STRIDE, Encoder, load_encoder
+from scrpriors.nets.encoder import OUTPUT_STRIDE, Encoder, random_encoder
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import normalise
 from scrpriors.pretrain.config import PretrainConfig
@@ -53,8 +53,7 @@ class _Run:
     def __init__(self, rooms: list[RoomViews], config: PretrainConfig) -> None:
         self.config = config
         torch.manual_seed(config.seed)  # the heads' initialisation and the anchor draws
-        encoder, _ = load_encoder(f"random:{config.seed}")
-        self.encoder: Encoder = encoder.train()
+        self.encoder: Encoder = random_encoder(config.seed).train()
         self.heads = nn.ModuleList(Head(torch.from_numpy(room.centre).float()) for room in rooms)
         self.optimizer = torch.optim.AdamW(
             [
