@@ -39,6 +39,10 @@ def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> N
     parser.add_argument("--layout", default="auto", choices=LAYOUTS, help="folder layout (default: auto-detect)")
 
 
+def _add_device_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+
+
 def _scene(args: argparse.Namespace, folder: Path) -> Scene:
     return load_scene(folder, split=args.split, frames=args.frames, layout=args.layout)
 
@@ -177,7 +181,7 @@ def _add_pretrain_encoder(commands: argparse._SubParsersAction) -> None:
     pretrain.add_argument(
         "--out", type=Path, default=Path("scrpriors-pretrain"), help="run folder (default: scrpriors-pretrain)"
     )
-    pretrain.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    _add_device_option(pretrain)
     add_config_options(pretrain, PretrainConfig)
     pretrain.set_defaults(run=_run_pretrain_encoder)
 
@@ -194,7 +198,7 @@ def _add_train_diffusion_prior(commands: argparse._SubParsersAction) -> None:
     )
     train.add_argument("sources", type=Path, nargs="+", metavar="SOURCE", help="point cloud files or folders")
     train.add_argument("--out", type=Path, required=True, help="run folder")
-    train.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    _add_device_option(train)
     add_config_options(train, DiffusionTrainConfig)
     train.set_defaults(run=_run_train_diffusion_prior)
 
@@ -211,7 +215,7 @@ def _add_sample_prior(commands: argparse._SubParsersAction) -> None:
     sample.add_argument("--count", type=int, default=4, help="clouds to draw (default: 4)")
     sample.add_argument("--points", type=int, default=5120, help="points per cloud (default: 5120)")
     sample.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
-    sample.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    _add_device_option(sample)
     sample.set_defaults(run=_run_sample_prior)
 
 
@@ -231,7 +235,7 @@ def _add_evaluate_depth(commands: argparse._SubParsersAction) -> None:
         help="new folder for one 16-bit PNG (mm) per frame at the prediction resolution: "
         "PNG pixel (i, j) is image pixel (8j + 4, 8i + 4)",
     )
-    evaluate.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
+    _add_device_option(evaluate)
     _add_scene_options(evaluate, "train")
     evaluate.set_defaults(run=_run_evaluate_depth)
 

@@ -25,7 +25,7 @@ from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.pretrain.losses import coordinate_loss, descriptor_loss, match_precision
 from scrpriors.pretrain.pairs import Pair, photo_pair, room_pair
 from scrpriors.pretrain.views import RoomViews, load_rooms
-from scrpriors.run_clock import RunClock
+from scrpriors.resumable import RunClock, restore_torch_rng, torch_rng_state, warmup_then_linear_decay
 from scrpriors.runtime import autocast
 
 logger = logging.getLogger(__name__)
@@ -69,8 +69,7 @@ class _Run:
 
     def set_learning_rate(self) -> float:
         """Linear warm-up, then linear decay to 0 at the last step."""
-        warmup = min(1.0, (self.step + 1) / self.config.warmup_steps)
-        factor = warmup * max(0.0, 1.0 - self.step / self.config.steps)
+        factor = warmup_then_linear_decay(self.step, self.config.warmup_steps, self.config.steps)
         for group in self.optimizer.param_groups:
             group["lr"] = group["peak"] * factor
         return factor * self.config.lr
@@ -84,8 +83,7 @@ class _Run:
             "heads": self.heads.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "numpy_rng": self.rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(),
-            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+            **torch_rng_state(),
             "data": {name: getattr(self.config, name) for name in DATA_SETTINGS},
         }
 
@@ -101,9 +99,7 @@ class _Run:
         self.optimizer.load_state_dict(state["optimizer"])
         self.step, self.seconds, self.history = state["step"], state["seconds"], state["history"]
         self.rng.bit_generator.state = state["numpy_rng"]
-        torch.set_rng_state(state["torch_rng"])
-        if state.get("cuda_rng") and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(state["cuda_rng"])
+        restore_torch_rng(state)
         for group, peak in zip(self.optimizer.param_groups, (self.config.lr, self.config.head_lr), strict=True):
             group["peak"] = peak
 

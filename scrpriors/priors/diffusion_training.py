@@ -19,7 +19,7 @@ from scrpriors.nets.diffusion import Diffusion
 from scrpriors.nets.pvcnn import PVCNN2
 from scrpriors.priors.diffusion_model import save_diffusion_model
 from scrpriors.priors.point_clouds import find_point_clouds, load_centred, training_sample
-from scrpriors.run_clock import RunClock
+from scrpriors.resumable import RunClock, restore_torch_rng, torch_rng_state, warmup_then_linear_decay
 from scrpriors.runtime import autocast
 from scrpriors.settings import setting
 
@@ -51,8 +51,7 @@ class DiffusionTrainResult:
 
 
 def _learning_rate(step: int, config: DiffusionTrainConfig) -> float:
-    warmup = min(1.0, (step + 1) / config.warmup_steps)
-    return config.lr * warmup * max(0.0, 1.0 - step / config.steps)
+    return config.lr * warmup_then_linear_decay(step, config.warmup_steps, config.steps)
 
 
 def _record(sources: list[Path], config: DiffusionTrainConfig, state: dict) -> dict:
@@ -93,9 +92,7 @@ def train_diffusion_prior(
         model.load_state_dict(saved["model"])
         optimizer.load_state_dict(saved["optimizer"])
         rng.bit_generator.state = saved["numpy_rng"]
-        torch.set_rng_state(saved["torch_rng"])
-        if saved["cuda_rng"] and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(saved["cuda_rng"])
+        restore_torch_rng(saved)
         state = saved["state"]
         logger.info("resuming from step %d of %d (%s)", state["step"], config.steps, checkpoint)
     clock = RunClock(state["seconds"], config.checkpoint_minutes, config.max_minutes)
@@ -107,8 +104,7 @@ def train_diffusion_prior(
             "model": model.state_dict(),
             "optimizer": optimizer.state_dict(),
             "numpy_rng": rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(),
-            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+            **torch_rng_state(),
             "state": state,
         }
         write_atomically(checkpoint, lambda path: torch.save(payload, path))
