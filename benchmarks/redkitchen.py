@@ -6,7 +6,7 @@ folder format (depth registered to RGB), as a user would prepare them. Rows of e
 runs (other priors or encoders) are kept in OUT/results.json and printed with the new ones.
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
-        [--encoder random:0 | dense-sift | FILE]
+        [--encoder random:0 | dense-sift | FILE] [--iterations N]
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/redkitchen-b100"))
     parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
     parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--iterations", type=int, default=None, help="override the preset's mapping iterations")
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
     parser.add_argument("--solvers", nargs="+", default=["poselib"], choices=["poselib", "dsac"])
     args = parser.parse_args()
@@ -56,9 +57,10 @@ def main() -> None:
     mapping_scene, query_scene = load_scene(mapping_folder), load_scene(query_folder)
     rows = []
     for prior in args.priors:
-        overrides = {"prior": prior, "encoder": args.encoder}
+        overrides = {"prior": prior, "encoder": args.encoder, "iterations": args.iterations}
         config = config_from_preset(args.preset, **overrides)
-        map_path = args.out / f"{prior}.{Path(config.encoder).stem.replace(':', '')}.map.pt"
+        encoder_stem = Path(config.encoder).stem.replace(":", "")
+        map_path = args.out / f"{prior}.{encoder_stem}.{config.iterations}.map.pt"
         start = time.perf_counter()
         result = map_scene(mapping_scene, map_path, config)
         map_seconds = time.perf_counter() - start

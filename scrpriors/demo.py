@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,10 @@ from scrpriors.settings import setting
 
 logger = logging.getLogger(__name__)
 
+DEMO_SCENE = SynthConfig(width=640, height=480, layout="rectangle", gaze="inward")
+"""One room seen across from its edges at full resolution: a two-room loop of close-up
+walls at 320x240 was not fitted by a map within the demo's time (docs/results.md)."""
+
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -32,7 +36,7 @@ class DemoConfig:
     mapping_frames: int = setting(150, "frames of the mapping trajectory")
     query_frames: int = setting(60, "frames of the query trajectory")
     prior: str = setting("laplace-wd", "prior of the second map (the first has none)")
-    iterations: int = setting(2000, "mapping iterations per map")
+    iterations: int = setting(3000, "mapping iterations per map")
     buffer_size: int = setting(256_000, "training buffer features per map")
 
 
@@ -78,7 +82,8 @@ def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str],
         "# scrpriors demo",
         "",
         f"A procedural room (seed {config.seed}, `{scene_folder.name}/scene.txt`), {config.mapping_frames} mapping "
-        f"and {config.query_frames} query frames on separate trajectories, mapped with the `cpu` preset at "
+        f"and {config.query_frames} query frames at {DEMO_SCENE.width}x{DEMO_SCENE.height} on separate "
+        f"trajectories, mapped with the `cpu` preset at "
         f"{config.iterations} iterations, relocalized with RANSAC + PnP at 10 px.",
         "",
         "| map | " + " | ".join(labels) + " | median cm / deg | mapping s | reloc ms/frame |",
@@ -101,7 +106,7 @@ def run_demo(out: Path, config: DemoConfig) -> Path:
     scene_folder = out / "scene"
     if not scene_folder.exists():
         logger.info("rendering room %d ...", config.seed)
-        synth = SynthConfig(mapping_frames=config.mapping_frames, query_frames=config.query_frames)
+        synth = replace(DEMO_SCENE, mapping_frames=config.mapping_frames, query_frames=config.query_frames)
         synthesize_scene(config.seed, scene_folder, synth)
     mapping = load_scene(scene_folder / "train")
     queries = load_scene(scene_folder / "test")

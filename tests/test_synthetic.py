@@ -59,3 +59,16 @@ def test_variants_differ_in_texture():
         rgb, _ = Renderer(room).render(pose, K)
         stds[variant] = float(np.abs(np.diff(rgb.astype(float), axis=1)).mean())
     assert stds["textureless"] < 0.5 * stds["textured"]
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_inward_gaze_sees_across_the_room(seed):
+    room = generate_room(seed, "rectangle")
+    renderer = Renderer(room)
+    median_depth = {}
+    for gaze in ("around", "inward"):
+        poses = camera_path(room, 24, np.random.default_rng(0), gaze)
+        median_depth[gaze] = np.median([np.median(renderer.render(pose, K)[1]) for pose in poses])
+    assert median_depth["inward"] > 1.15 * median_depth["around"]
+    with pytest.raises(ValueError, match="unknown gaze"):
+        camera_path(room, 3, np.random.default_rng(0), "upward")

@@ -42,15 +42,23 @@ def error_cdf(path: Path, translation_errors_cm: dict[str, np.ndarray], max_cm: 
 def trajectories(
     path: Path, mapping_xyz: np.ndarray, query_xyz: np.ndarray, estimated_xyz: dict[str, np.ndarray]
 ) -> Path:
-    """Top view (x, y) of mapping cameras, query ground truth and each method's estimates."""
+    """Top view (x, y) of mapping cameras, query ground truth and each method's estimates.
+
+    The view is the ground truth's extent plus a margin, so that a few wild estimates do
+    not shrink the scene to a dot; each legend entry counts the estimates left outside."""
     plt = _pyplot()
-    figure, axis = plt.subplots(figsize=(5.5, 5))
+    figure, axis = plt.subplots(figsize=(8, 5))
+    known_xy = np.concatenate([mapping_xyz[:, :2], query_xyz[:, :2]])
+    low, high = known_xy.min(0) - 1.0, known_xy.max(0) + 1.0
     axis.plot(*mapping_xyz[:, :2].T, "-", color="0.6", lw=1, label="mapping cameras")
     axis.plot(*query_xyz[:, :2].T, "k-", lw=1.5, label="query ground truth")
     for name, xyz in estimated_xyz.items():
-        axis.plot(*xyz[:, :2].T, ".", ms=4, label=f"estimated ({name})")
+        outside = int(np.sum(np.any((xyz[:, :2] < low) | (xyz[:, :2] > high), axis=1)))
+        label = f"estimated ({name})" + (f", {outside} outside the view" if outside else "")
+        axis.plot(*xyz[:, :2].T, ".", ms=4, label=label)
     axis.set(aspect="equal", xlabel="x (m)", ylabel="y (m)", title="Camera trajectories (top view)")
-    axis.legend(fontsize=8)
+    axis.set(xlim=(low[0], high[0]), ylim=(low[1], high[1]))
+    axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1))
     return _save(figure, path)
 
 

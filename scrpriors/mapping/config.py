@@ -45,9 +45,9 @@ class MappingConfig:
 
 PRESETS: dict[str, dict] = {
     "paper": {},
-    "cpu": {"buffer_size": 1_000_000, "iterations": 5_000},
+    "cpu": {"buffer_size": 1_000_000, "iterations": 10_000},
 }
-"""Overrides of MappingConfig's defaults; 'cpu' maps ~500 frames in < 15 min on 2 cores."""
+"""Overrides of MappingConfig's defaults; 'cpu' maps ~500 frames in ~12 min on 2 cores."""
 
 
 def default_preset(cuda_available: bool) -> str:

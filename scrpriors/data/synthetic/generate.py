@@ -34,6 +34,7 @@ class SynthConfig:
     query_frames: int = setting(100, "frames of the separate query trajectory (test/)")
     layout: str | None = setting(None, "rectangle, l-shape or two-rooms; default: random per scene")
     variant: str = setting("textured", "textured, textureless or repeated")
+    gaze: str = setting("around", "camera gaze: 'around' (about the walking direction) or 'inward' (across the room)")
     points: int = setting(200_000, "points sampled from the surfaces for point-cloud priors")
 
     @property
@@ -65,8 +66,8 @@ def synthesize_scene(seed: int, folder: Path, config: SynthConfig) -> SyntheticS
     room = generate_room(seed, config.layout, config.variant)
     renderer = Renderer(room)
     rng = np.random.default_rng(seed + 1)
-    mapping_poses = camera_path(room, config.mapping_frames, rng)
-    query_poses = camera_path(room, config.query_frames, rng)
+    mapping_poses = camera_path(room, config.mapping_frames, rng, config.gaze)
+    query_poses = camera_path(room, config.query_frames, rng, config.gaze)
     folder = Path(folder)
     with atomic_folder(folder) as staging:
         (staging / "train").mkdir()

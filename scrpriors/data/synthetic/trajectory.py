@@ -44,14 +44,28 @@ def look_at_pose(position: np.ndarray, yaw: float, pitch: float, roll: float) ->
     return pose
 
 
-def camera_path(room: Room, count: int, rng: np.random.Generator) -> list[np.ndarray]:
+GAZES = ("around", "inward")
+
+
+def camera_path(room: Room, count: int, rng: np.random.Generator, gaze: str = "around") -> list[np.ndarray]:
     """`count` camera-to-world poses along one loop through the room: height 1.1-1.8 m,
-    looking around (yaw sweeping about the direction of travel), slightly down."""
+    slightly down. Gaze 'around' sweeps the yaw about the direction of travel (walls are
+    often seen from close by); 'inward' sweeps it about the direction to the middle of the
+    floor, so each frame sees across the room, as in a scan of a room from its edges."""
+    if gaze not in GAZES:
+        raise ValueError(f"unknown gaze {gaze!r}; choose one of {', '.join(GAZES)}")
     xy = _loop(room.waypoints, count) + 0.25 * np.stack([_smooth_noise(rng, count, 6) for _ in range(2)], 1)
     height = 1.45 + 0.2 * np.clip(_smooth_noise(rng, count, 5), -1.7, 1.7)
-    heading = np.unwrap(np.arctan2(*np.gradient(xy, axis=0)[:, ::-1].T))
-    sweep = np.radians(70) * np.sin(np.linspace(0, 2 * np.pi * rng.uniform(2, 4), count) + rng.uniform(0, 6.3))
-    yaw = heading + sweep + 0.2 * _smooth_noise(rng, count, 9)
+    if gaze == "around":
+        heading = np.arctan2(*np.gradient(xy, axis=0)[:, ::-1].T)
+        amplitude = np.radians(70)
+    else:
+        floor = np.array(room.rectangles, dtype=np.float64)
+        middle = (floor[:, :2].min(0) + floor[:, 2:].max(0)) / 2
+        heading = np.arctan2(*(middle - xy)[:, ::-1].T)
+        amplitude = np.radians(50)
+    sweep = amplitude * np.sin(np.linspace(0, 2 * np.pi * rng.uniform(2, 4), count) + rng.uniform(0, 6.3))
+    yaw = np.unwrap(heading) + sweep + 0.2 * _smooth_noise(rng, count, 9)
     pitch = np.radians(-12) + np.radians(8) * _smooth_noise(rng, count, 7)
     roll = np.radians(3) * _smooth_noise(rng, count, 8)
     return [
