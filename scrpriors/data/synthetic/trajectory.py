@@ -54,6 +54,8 @@ def camera_path(room: Room, count: int, rng: np.random.Generator, gaze: str = "a
     floor, so each frame sees across the room, as in a scan of a room from its edges."""
     if gaze not in GAZES:
         raise ValueError(f"unknown gaze {gaze!r}; choose one of {', '.join(GAZES)}")
+    if count == 0:
+        return []
     xy = _loop(room.waypoints, count) + 0.25 * np.stack([_smooth_noise(rng, count, 6) for _ in range(2)], 1)
     height = 1.45 + 0.2 * np.clip(_smooth_noise(rng, count, 5), -1.7, 1.7)
     if gaze == "around":
