@@ -5,7 +5,7 @@ uniform noise in its bounding box, and with 20 % of its points displaced by N(0,
     python benchmarks/diffusion_prior.py [--prior rooms] [--draws 16] [--max-t 10]
 
 Lower is more plausible. Every variant sees the same subsamples, rotations, timesteps
-and noise.
+and noise, so the differences to the real room are paired, draw by draw.
 """
 
 from __future__ import annotations
@@ -59,10 +59,19 @@ def main() -> None:
     print(
         f"prior {args.prior} ({loaded.record.get('steps')} steps), {ROOM.name}, {args.draws} draws, t < {args.max_t}\n"
     )
-    print("| cloud | denoising loss (mean +- s.e.) |")
-    print("|---|---|")
+    real = np.array(losses["real room"])
+    print("| cloud | denoising loss (mean +- s.e.) | minus the real room's, paired (mean +- s.e.) | draws above it |")
+    print("|---|---|---|---|")
     for name, values in losses.items():
-        print(f"| {name} | {np.mean(values):.4f} +- {np.std(values) / np.sqrt(len(values)):.4f} |")
+        values = np.array(values)
+        difference = values - real
+        cells = [f"{values.mean():.4f} +- {values.std() / np.sqrt(len(values)):.4f}"]
+        if name == "real room":
+            cells += ["", ""]
+        else:
+            cells += [f"{difference.mean():+.4f} +- {difference.std() / np.sqrt(len(values)):.4f}"]
+            cells += [f"{int(np.sum(difference > 0))} of {len(values)}"]
+        print(f"| {name} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

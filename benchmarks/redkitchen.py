@@ -22,6 +22,7 @@ from pathlib import Path
 
 import torch
 
+from scrpriors.atomic import write_text_atomically
 from scrpriors.data import load_scene
 from scrpriors.data.ace_format import write_ace_split
 from scrpriors.localize.localizer import LocalizeConfig, localize_scene
@@ -100,7 +101,7 @@ def main() -> None:
         cells += [f"{r['10cm5deg']:.1f}", f"{r['median_cm']:.1f} / {r['median_deg']:.2f}", f"{r['reloc_ms']:.0f}"]
         cells += [r["encoder"]]
         print("| " + " | ".join(cells) + " |")
-    results_path.write_text(json.dumps(rows, indent=2))
+    write_text_atomically(results_path, json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":

@@ -2,9 +2,10 @@
 of the mapping frames' scene coordinates, per prior, and the mapping time of each.
 
     python benchmarks/sparse_mapping.py [--rates 1 5 20 50] [--priors none laplace-nll laplace-wd diffusion]
+        [--iterations N]
 
 Mapping uses every RATE-th of the 500 mapping frames; the 500 queries stay. Rows
-accumulate in OUT/sparse.json (re-running a (rate, prior) replaces its row).
+accumulate in OUT/sparse.json (re-running a (rate, prior, iterations) replaces its row).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 from redkitchen import prepare
 
+from scrpriors.atomic import write_text_atomically
 from scrpriors.data import load_scene
 from scrpriors.eval.depth_evaluation import evaluate_depth
 from scrpriors.localize.localizer import LocalizeConfig, localize_scene
@@ -29,6 +31,7 @@ def main() -> None:
     parser.add_argument("--rates", type=int, nargs="+", default=[1, 5, 20, 50])
     parser.add_argument("--priors", nargs="+", default=["none", "laplace-nll", "laplace-wd", "diffusion"])
     parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--iterations", type=int, default=None, help="override the preset's mapping iterations")
     args = parser.parse_args()
     mapping_folder, query_folder = prepare(args.out)
     query = load_scene(query_folder)
@@ -37,23 +40,27 @@ def main() -> None:
     for rate in args.rates:
         mapping = load_scene(mapping_folder, frames=f"every:{rate}")
         for prior in args.priors:
-            map_path = args.out / f"sparse-{rate}-{prior}.map.pt"
+            config = config_from_preset(args.preset, prior=prior, iterations=args.iterations)
+            map_path = args.out / f"sparse-{rate}-{prior}-{config.iterations}.map.pt"
             start = time.perf_counter()
-            map_scene(mapping, map_path, config_from_preset(args.preset, prior=prior))
+            map_scene(mapping, map_path, config)
             minutes = (time.perf_counter() - start) / 60
             summary = localize_scene(map_path, query, LocalizeConfig()).summary
             depth = evaluate_depth(map_path, mapping)
-            row = {"rate": rate, "frames": len(mapping), "prior": prior, "map_minutes": minutes}
+            row = {"rate": rate, "frames": len(mapping), "prior": prior, "iterations": config.iterations}
+            row |= {"map_minutes": minutes}
             row |= {"5cm5deg": summary.percent_within["5cm/5deg"], "10cm5deg": summary.percent_within["10cm/5deg"]}
             row |= depth
-            rows = [r for r in rows if (r["rate"], r["prior"]) != (rate, prior)] + [row]
-            results_path.write_text(json.dumps(rows, indent=2))
+            key = (rate, prior, config.iterations)
+            rows = [r for r in rows if (r["rate"], r["prior"], r["iterations"]) != key] + [row]
+            write_text_atomically(results_path, json.dumps(rows, indent=2))
             print(json.dumps(row), flush=True)
-    header = ["every", "frames", "prior", "map min", "5cm/5deg %", "10cm/5deg %", "Abs Rel", "Sq Rel", "RMSE"]
-    header += ["RMSE log", "d<1.25", "d<1.25^2", "d<1.25^3"]
+    header = ["every", "frames", "prior", "iterations", "map min", "5cm/5deg %", "10cm/5deg %"]
+    header += ["Abs Rel", "Sq Rel", "RMSE", "RMSE log", "d<1.25", "d<1.25^2", "d<1.25^3"]
     print("\n| " + " | ".join(header) + " |\n" + "|---" * len(header) + "|")
     for r in sorted(rows, key=lambda r: (r["rate"], args.priors.index(r["prior"]) if r["prior"] in args.priors else 9)):
-        cells = [str(r["rate"]), str(r["frames"]), r["prior"], f"{r['map_minutes']:.1f}", f"{r['5cm5deg']:.1f}"]
+        cells = [str(r["rate"]), str(r["frames"]), r["prior"], str(r["iterations"]), f"{r['map_minutes']:.1f}"]
+        cells += [f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}"] + [f"{r[k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log")]
         cells += [f"{100 * r[k]:.1f}" for k in ("delta1", "delta2", "delta3")]
         print("| " + " | ".join(cells) + " |")

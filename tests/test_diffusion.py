@@ -20,7 +20,7 @@ from scrpriors.nets.point_ops import (
 )
 from scrpriors.nets.pvcnn import PVCNN2
 from scrpriors.priors.diffusion_model import load_diffusion_model
-from scrpriors.priors.point_clouds import find_point_clouds
+from scrpriors.priors.point_clouds import find_point_clouds, load_centred, training_sample
 
 
 def _cloud(points: int, seed: int = 0) -> torch.Tensor:
@@ -117,3 +117,18 @@ def test_point_cloud_sources_are_found_and_errors_name_the_file(tmp_path):
         find_point_clouds([tmp_path / "scans"])
     with pytest.raises(FileNotFoundError, match="nowhere"):
         find_point_clouds([tmp_path / "nowhere"])
+
+
+def test_shipped_prior_finds_a_real_room_more_plausible_than_noise(data_dir):
+    loaded = load_diffusion_model("rooms")
+    rng = np.random.default_rng(0)
+    room_n3 = load_centred(data_dir / "scannet-scene0000_00" / "scene0000_00.bin", rng)
+    clouds = {"room": room_n3, "noise": rng.uniform(room_n3.min(0), room_n3.max(0), room_n3.shape).astype(np.float32)}
+    diffusion, losses = Diffusion(), {name: [] for name in clouds}
+    for draw in range(4):
+        for name, cloud in clouds.items():
+            x0 = torch.from_numpy(training_sample(cloud, 5120, np.random.default_rng(draw)))[None]
+            torch.manual_seed(draw)
+            with torch.no_grad():
+                losses[name].append(diffusion.loss(loaded.model, x0, torch.tensor([draw])).item())
+    assert np.mean(losses["room"]) < np.mean(losses["noise"])

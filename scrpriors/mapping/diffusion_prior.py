@@ -17,6 +17,7 @@ from torch import nn
 from scrpriors.mapping.batch import ScrBatch
 from scrpriors.mapping.priors import Prior
 from scrpriors.nets.diffusion import POINT_SCALE, Diffusion
+from scrpriors.runtime import autocast
 
 PAPER_ITERATIONS = 25_000
 START_ITERATION = 5_000
@@ -60,7 +61,8 @@ class DiffusionPrior(Prior):
         chosen = torch.randperm(batch.size, generator=generator)[:POINTS].to(coords.device)
         points_n3 = coords[chosen].float() * POINT_SCALE
         centred_n3 = (points_n3 - points_n3.mean(0)).detach()
-        score_n3 = self.diffusion.to(coords.device).score(self.model, centred_n3.T[None], t)[0].T
+        with autocast(coords.device):  # the losses run in fp32, but the network is the prior's whole cost
+            score_n3 = self.diffusion.to(coords.device).score(self.model, centred_n3.T[None], t)[0].T
         score_n3 = score_n3 / score_n3.norm().clamp(min=1e-12)
         pushed_n = (batch.reprojection_error_b[chosen] > MIN_REPROJECTION_ERROR).float()
         surrogate = -((score_n3 * points_n3).sum(1) * pushed_n).mean()
