@@ -58,7 +58,8 @@ def main() -> None:
     header = ["every", "frames", "prior", "iterations", "map min", "5cm/5deg %", "10cm/5deg %"]
     header += ["Abs Rel", "Sq Rel", "RMSE", "RMSE log", "d<1.25", "d<1.25^2", "d<1.25^3"]
     print("\n| " + " | ".join(header) + " |\n" + "|---" * len(header) + "|")
-    for r in sorted(rows, key=lambda r: (r["rate"], args.priors.index(r["prior"]) if r["prior"] in args.priors else 9)):
+    order = ["none", "laplace-nll", "laplace-wd", "diffusion"]
+    for r in sorted(rows, key=lambda r: (r["iterations"], r["rate"], order.index(r["prior"]))):
         cells = [str(r["rate"]), str(r["frames"]), r["prior"], str(r["iterations"]), f"{r['map_minutes']:.1f}"]
         cells += [f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}"] + [f"{r[k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log")]

@@ -10,6 +10,16 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 
+def _permissions(full: int) -> int:
+    """`full` less the process umask: what open() or mkdir() would have given.
+
+    mkstemp and mkdtemp create owner-only entries; without this, maps and results would
+    be unreadable to the user's group, unlike every other file they write."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return full & ~umask
+
+
 def write_atomically(path: Path, write: Callable[[Path], None]) -> Path:
     """Call `write(tmp)` on a temporary file beside `path`, then rename it into place."""
     path = Path(path)
@@ -19,6 +29,7 @@ def write_atomically(path: Path, write: Callable[[Path], None]) -> Path:
     tmp = Path(tmp_name)
     try:
         write(tmp)
+        tmp.chmod(_permissions(0o666))
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -40,6 +51,7 @@ def atomic_folder(path: Path) -> Iterator[Path]:
     staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
         yield staging
+        staging.chmod(_permissions(0o777))
         os.replace(staging, path)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
