@@ -42,12 +42,17 @@ def prepare(out: Path) -> tuple[Path, Path]:
     return mapping, query
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_mapping_options(parser: argparse.ArgumentParser) -> None:
+    """The options every RedKitchen benchmark shares: where its runs go and how it maps."""
     parser.add_argument("--out", type=Path, default=Path("runs/redkitchen-b100"))
-    parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--iterations", type=int, default=None, help="override the preset's mapping iterations")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_mapping_options(parser)
+    parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
     parser.add_argument("--solvers", nargs="+", default=["poselib"], choices=["poselib", "dsac"])
     args = parser.parse_args()

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import time
-from pathlib import Path
 
-from redkitchen import prepare
+from redkitchen import add_mapping_options, prepare
 
 from scrpriors.atomic import write_text_atomically
 from scrpriors.data import load_scene
@@ -24,15 +24,16 @@ from scrpriors.localize.localizer import LocalizeConfig, localize_scene
 from scrpriors.mapping.config import config_from_preset
 from scrpriors.mapping.trainer import map_scene
 
+PRIORS = ("none", "laplace-nll", "laplace-wd", "diffusion")
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("runs/redkitchen-b100"))
+    add_mapping_options(parser)
     parser.add_argument("--rates", type=int, nargs="+", default=[1, 5, 20, 50])
-    parser.add_argument("--priors", nargs="+", default=["none", "laplace-nll", "laplace-wd", "diffusion"])
-    parser.add_argument("--preset", default="cpu")
-    parser.add_argument("--iterations", type=int, default=None, help="override the preset's mapping iterations")
+    parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
     args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     mapping_folder, query_folder = prepare(args.out)
     query = load_scene(query_folder)
     results_path = args.out / "sparse.json"
@@ -58,8 +59,7 @@ def main() -> None:
     header = ["every", "frames", "prior", "iterations", "map min", "5cm/5deg %", "10cm/5deg %"]
     header += ["Abs Rel", "Sq Rel", "RMSE", "RMSE log", "d<1.25", "d<1.25^2", "d<1.25^3"]
     print("\n| " + " | ".join(header) + " |\n" + "|---" * len(header) + "|")
-    order = ["none", "laplace-nll", "laplace-wd", "diffusion"]
-    for r in sorted(rows, key=lambda r: (r["iterations"], r["rate"], order.index(r["prior"]))):
+    for r in sorted(rows, key=lambda r: (r["iterations"], r["rate"], PRIORS.index(r["prior"]))):
         cells = [str(r["rate"]), str(r["frames"]), r["prior"], str(r["iterations"]), f"{r['map_minutes']:.1f}"]
         cells += [f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}"] + [f"{r[k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log")]
