@@ -2,10 +2,10 @@
 of the mapping frames' scene coordinates, per prior, and the mapping time of each.
 
     python benchmarks/sparse_mapping.py [--rates 1 5 20 50] [--priors none laplace-nll laplace-wd diffusion]
-        [--iterations N]
+        [--iterations N] [--seed S]
 
 Mapping uses every RATE-th of the 500 mapping frames; the 500 queries stay. Rows
-accumulate in OUT/sparse.json (re-running a (rate, prior, iterations) replaces its row).
+accumulate in OUT/sparse.json (re-running a (rate, prior, iterations, seed) replaces its row).
 """
 
 from __future__ import annotations
@@ -27,11 +27,17 @@ from scrpriors.mapping.trainer import map_scene
 PRIORS = ("none", "laplace-nll", "laplace-wd", "diffusion")
 
 
+def _key(row: dict) -> tuple:
+    """Rows with the same key are the same measurement; rows from before --seed existed used seed 0."""
+    return row["rate"], row["prior"], row["iterations"], row.get("seed", 0)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_mapping_options(parser)
     parser.add_argument("--rates", type=int, nargs="+", default=[1, 5, 20, 50])
     parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
+    parser.add_argument("--seed", type=int, default=0, help="mapping seed, to see how much a row moves between runs")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     mapping_folder, query_folder = prepare(args.out)
@@ -41,26 +47,28 @@ def main() -> None:
     for rate in args.rates:
         mapping = load_scene(mapping_folder, frames=f"every:{rate}")
         for prior in args.priors:
-            config = config_from_preset(args.preset, prior=prior, iterations=args.iterations)
-            map_path = args.out / f"sparse-{rate}-{prior}-{config.iterations}.map.pt"
+            config = config_from_preset(args.preset, prior=prior, iterations=args.iterations, seed=args.seed)
+            seed_suffix = f"-seed{config.seed}" if config.seed else ""
+            map_path = args.out / f"sparse-{rate}-{prior}-{config.iterations}{seed_suffix}.map.pt"
             start = time.perf_counter()
             map_scene(mapping, map_path, config)
             minutes = (time.perf_counter() - start) / 60
             summary = localize_scene(map_path, query, LocalizeConfig()).summary
             depth = evaluate_depth(map_path, mapping)
             row = {"rate": rate, "frames": len(mapping), "prior": prior, "iterations": config.iterations}
+            row |= {"seed": config.seed}
             row |= {"map_minutes": minutes}
             row |= {"5cm5deg": summary.percent_within["5cm/5deg"], "10cm5deg": summary.percent_within["10cm/5deg"]}
             row |= depth
-            key = (rate, prior, config.iterations)
-            rows = [r for r in rows if (r["rate"], r["prior"], r["iterations"]) != key] + [row]
+            rows = [r for r in rows if _key(r) != _key(row)] + [row]
             write_text_atomically(results_path, json.dumps(rows, indent=2))
             print(json.dumps(row), flush=True)
-    header = ["every", "frames", "prior", "iterations", "map min", "5cm/5deg %", "10cm/5deg %"]
+    header = ["every", "frames", "prior", "iterations", "seed", "map min", "5cm/5deg %", "10cm/5deg %"]
     header += ["Abs Rel", "Sq Rel", "RMSE", "RMSE log", "d<1.25", "d<1.25^2", "d<1.25^3"]
     print("\n| " + " | ".join(header) + " |\n" + "|---" * len(header) + "|")
-    for r in sorted(rows, key=lambda r: (r["iterations"], r["rate"], PRIORS.index(r["prior"]))):
-        cells = [str(r["rate"]), str(r["frames"]), r["prior"], str(r["iterations"]), f"{r['map_minutes']:.1f}"]
+    for r in sorted(rows, key=lambda r: (r["iterations"], r["rate"], PRIORS.index(r["prior"]), r.get("seed", 0))):
+        cells = [str(r["rate"]), str(r["frames"]), r["prior"], str(r["iterations"]), str(r.get("seed", 0))]
+        cells += [f"{r['map_minutes']:.1f}"]
         cells += [f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}"] + [f"{r[k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log")]
         cells += [f"{100 * r[k]:.1f}" for k in ("delta1", "delta2", "delta3")]
