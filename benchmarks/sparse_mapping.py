@@ -56,8 +56,7 @@ def main() -> None:
             summary = localize_scene(map_path, query, LocalizeConfig()).summary
             depth = evaluate_depth(map_path, mapping)
             row = {"rate": rate, "frames": len(mapping), "prior": prior, "iterations": config.iterations}
-            row |= {"seed": config.seed}
-            row |= {"map_minutes": minutes}
+            row |= {"seed": config.seed, "map_minutes": minutes}
             row |= {"5cm5deg": summary.percent_within["5cm/5deg"], "10cm5deg": summary.percent_within["10cm/5deg"]}
             row |= depth
             rows = [r for r in rows if _key(r) != _key(row)] + [row]
