@@ -14,12 +14,10 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from scrpriors.nets.diffusion import Diffusion
 from scrpriors.priors.diffusion_model import load_diffusion_model
-from scrpriors.priors.point_clouds import load_centred, training_sample
-from scrpriors.runtime import autocast
+from scrpriors.priors.plausibility import paired_denoising_losses
+from scrpriors.priors.point_clouds import load_centred
 
 ROOM = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scannet-scene0000_00" / "scene0000_00.bin"
 
@@ -43,27 +41,15 @@ def main() -> None:
     parser.add_argument("--max-t", type=int, default=10, help="timesteps 0 .. max-t - 1 are averaged")
     args = parser.parse_args()
     loaded = load_diffusion_model(args.prior)
-    diffusion = Diffusion()
-    device = torch.device("cpu")
     rng = np.random.default_rng(0)
-    clouds = variants(load_centred(ROOM, rng), rng)
-    losses = {name: [] for name in clouds}
-    for draw in range(args.draws):
-        for name, cloud in clouds.items():
-            sample_rng = np.random.default_rng(draw)  # same subsample indices, rotation, scale, shift
-            x0 = torch.from_numpy(training_sample(cloud, 5120, sample_rng))[None]
-            torch.manual_seed(draw)
-            t = torch.tensor([draw % args.max_t])
-            with torch.no_grad(), autocast(device):
-                losses[name].append(diffusion.loss(loaded.model, x0, t).item())
+    losses = paired_denoising_losses(loaded.model, variants(load_centred(ROOM, rng), rng), args.draws, args.max_t)
     print(
         f"prior {args.prior} ({loaded.record.get('steps')} steps), {ROOM.name}, {args.draws} draws, t < {args.max_t}\n"
     )
-    real = np.array(losses["real room"])
+    real = losses["real room"]
     print("| cloud | denoising loss (mean +- s.e.) | minus the real room's, paired (mean +- s.e.) | draws above it |")
     print("|---|---|---|---|")
     for name, values in losses.items():
-        values = np.array(values)
         difference = values - real
         cells = [f"{values.mean():.4f} +- {values.std() / np.sqrt(len(values)):.4f}"]
         if name == "real room":

@@ -20,7 +20,8 @@ from scrpriors.nets.point_ops import (
 )
 from scrpriors.nets.pvcnn import PVCNN2
 from scrpriors.priors.diffusion_model import load_diffusion_model
-from scrpriors.priors.point_clouds import find_point_clouds, load_centred, training_sample
+from scrpriors.priors.plausibility import paired_denoising_losses
+from scrpriors.priors.point_clouds import find_point_clouds, load_centred
 
 
 def _cloud(points: int, seed: int = 0) -> torch.Tensor:
@@ -124,11 +125,5 @@ def test_shipped_prior_finds_a_real_room_more_plausible_than_noise(data_dir):
     rng = np.random.default_rng(0)
     room_n3 = load_centred(data_dir / "scannet-scene0000_00" / "scene0000_00.bin", rng)
     clouds = {"room": room_n3, "noise": rng.uniform(room_n3.min(0), room_n3.max(0), room_n3.shape).astype(np.float32)}
-    diffusion, losses = Diffusion(), {name: [] for name in clouds}
-    for draw in range(4):
-        for name, cloud in clouds.items():
-            x0 = torch.from_numpy(training_sample(cloud, 5120, np.random.default_rng(draw)))[None]
-            torch.manual_seed(draw)
-            with torch.no_grad():
-                losses[name].append(diffusion.loss(loaded.model, x0, torch.tensor([draw])).item())
+    losses = paired_denoising_losses(loaded.model, clouds, draws=4, max_t=10)
     assert np.mean(losses["room"]) < np.mean(losses["noise"])
