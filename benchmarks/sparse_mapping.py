@@ -28,8 +28,8 @@ PRIORS = ("none", "laplace-nll", "laplace-wd", "diffusion")
 
 
 def _key(row: dict) -> tuple:
-    """Rows with the same key are the same measurement; rows from before --seed existed used seed 0."""
-    return row["rate"], row["prior"], row["iterations"], row.get("seed", 0)
+    """Rows with the same key are the same measurement."""
+    return row["rate"], row["prior"], row["iterations"], row["seed"]
 
 
 def main() -> None:
@@ -43,7 +43,8 @@ def main() -> None:
     mapping_folder, query_folder = prepare(args.out)
     query = load_scene(query_folder)
     results_path = args.out / "sparse.json"
-    rows = json.loads(results_path.read_text()) if results_path.is_file() else []
+    earlier = json.loads(results_path.read_text()) if results_path.is_file() else []
+    rows = [{"seed": 0} | row for row in earlier]  # rows from before --seed existed used seed 0
     for rate in args.rates:
         mapping = load_scene(mapping_folder, frames=f"every:{rate}")
         for prior in args.priors:
@@ -65,11 +66,10 @@ def main() -> None:
     header = ["every", "frames", "prior", "iterations", "seed", "map min", "5cm/5deg %", "10cm/5deg %"]
     header += ["Abs Rel", "Sq Rel", "RMSE", "RMSE log", "d<1.25", "d<1.25^2", "d<1.25^3"]
     print("\n| " + " | ".join(header) + " |\n" + "|---" * len(header) + "|")
-    for r in sorted(rows, key=lambda r: (r["iterations"], r["rate"], PRIORS.index(r["prior"]), r.get("seed", 0))):
-        cells = [str(r["rate"]), str(r["frames"]), r["prior"], str(r["iterations"]), str(r.get("seed", 0))]
-        cells += [f"{r['map_minutes']:.1f}"]
-        cells += [f"{r['5cm5deg']:.1f}"]
-        cells += [f"{r['10cm5deg']:.1f}"] + [f"{r[k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log")]
+    for r in sorted(rows, key=lambda r: (r["iterations"], r["rate"], PRIORS.index(r["prior"]), r["seed"])):
+        cells = [str(r["rate"]), str(r["frames"]), r["prior"], str(r["iterations"]), str(r["seed"])]
+        cells += [f"{r[k]:.1f}" for k in ("map_minutes", "5cm5deg", "10cm5deg")]
+        cells += [f"{r[k]:.3f}" for k in ("abs_rel", "sq_rel", "rmse", "rmse_log")]
         cells += [f"{100 * r[k]:.1f}" for k in ("delta1", "delta2", "delta3")]
         print("| " + " | ".join(cells) + " |")
 
