@@ -11,6 +11,8 @@ from scrpriors.data.synthetic.pointcloud import read_points
 from scrpriors.eval.depth_metrics import depth_metrics
 from scrpriors.nets.diffusion import Diffusion
 from scrpriors.nets.point_ops import (
+    _farthest_point_sample_numpy,
+    _farthest_point_sample_torch,
     average_voxelize,
     ball_query,
     farthest_point_sample,
@@ -43,6 +45,13 @@ def test_farthest_point_sampling_spreads_over_clusters():
     chosen = farthest_point_sample(cloud, 4)[0]
     assert chosen[0] == 0
     assert sorted((chosen // 50).tolist()) == [0, 1, 2, 3]
+
+
+def test_farthest_point_sampling_on_the_cpu_gives_the_torch_loops_indices():
+    # The CPU path is a NumPy loop; the torch loop is the one CUDA runs. Maps must not
+    # depend on which one chose the centres.
+    cloud = _cloud(5120, seed=3) * torch.tensor([6.0, 5.0, 3.0]).view(1, 3, 1)
+    assert torch.equal(_farthest_point_sample_numpy(cloud, 1024), _farthest_point_sample_torch(cloud, 1024))
 
 
 def test_ball_query_takes_the_first_points_in_index_order_and_pads_with_the_first():

@@ -3,6 +3,7 @@ nothing to compile. Clouds are (B, 3, N) coordinates with (B, C, N) features."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -44,6 +45,12 @@ def trilinear_devoxelize(grid_bcrrr: torch.Tensor, voxel_coords_b3n: torch.Tenso
 
 def farthest_point_sample(coords_b3n: torch.Tensor, count: int) -> torch.Tensor:
     """(B, count) indices: starting from point 0, each next point farthest from those chosen."""
+    if coords_b3n.device.type == "cpu" and coords_b3n.dtype == torch.float32:
+        return _farthest_point_sample_numpy(coords_b3n, count)
+    return _farthest_point_sample_torch(coords_b3n, count)
+
+
+def _farthest_point_sample_torch(coords_b3n: torch.Tensor, count: int) -> torch.Tensor:
     batch, _, points = coords_b3n.shape
     chosen = torch.zeros(batch, count, dtype=torch.long, device=coords_b3n.device)
     nearest_sq = torch.full((batch, points), float("inf"), device=coords_b3n.device)
@@ -55,6 +62,27 @@ def farthest_point_sample(coords_b3n: torch.Tensor, count: int) -> torch.Tensor:
         nearest_sq = torch.minimum(nearest_sq, (coords_b3n - centre_b31).square().sum(1))
         current = nearest_sq.argmax(1)
     return chosen
+
+
+def _farthest_point_sample_numpy(coords_b3n: torch.Tensor, count: int) -> torch.Tensor:
+    """The same indices as the torch loop (same float32 arithmetic, same first-maximum
+    ties), ~3x faster on the CPU, where each of the loop's tiny torch ops costs more in
+    dispatch than in arithmetic and a score at mapping time runs 1,360 steps."""
+    clouds_b3n = coords_b3n.detach().numpy()
+    chosen = np.zeros((len(clouds_b3n), count), dtype=np.int64)
+    for b, cloud_3n in enumerate(clouds_b3n):
+        nearest_sq_n = np.full(cloud_3n.shape[1], np.inf, dtype=np.float32)
+        offsets_3n = np.empty_like(cloud_3n)
+        distance_sq_n = np.empty_like(nearest_sq_n)
+        current = 0
+        for i in range(count):
+            chosen[b, i] = current
+            np.subtract(cloud_3n, cloud_3n[:, current : current + 1], out=offsets_3n)
+            np.square(offsets_3n, out=offsets_3n)
+            np.sum(offsets_3n, axis=0, out=distance_sq_n)
+            np.minimum(nearest_sq_n, distance_sq_n, out=nearest_sq_n)
+            current = int(nearest_sq_n.argmax())
+    return torch.from_numpy(chosen)
 
 
 def gather_points(values_bcn: torch.Tensor, index_bm: torch.Tensor) -> torch.Tensor:
@@ -77,9 +105,10 @@ def ball_query(centres_b3m: torch.Tensor, coords_b3n: torch.Tensor, radius: floa
     centre, padded with the first one found (the centre itself when it is in the cloud)."""
     points = coords_b3n.shape[2]
     distance_sq = _distance_sq(centres_b3m, coords_b3n)
-    order = torch.arange(points, device=coords_b3n.device).expand_as(distance_sq)
-    ranked = torch.where(distance_sq < radius**2, order, points)
-    first = ranked.topk(min(neighbours, points), dim=2, largest=False).values.sort(dim=2).values
+    # Ranks as float32 (exact below 2^24 points): torch.where is ~3x faster on them than on int64.
+    order_n = torch.arange(points, device=coords_b3n.device, dtype=torch.float32)
+    ranked = torch.where(distance_sq < radius**2, order_n, float(points))
+    first = ranked.topk(min(neighbours, points), dim=2, largest=False).values.sort(dim=2).values.long()
     if first.shape[2] < neighbours:
         first = torch.cat([first, first.new_full((*first.shape[:2], neighbours - first.shape[2]), points)], 2)
     found = first < points
