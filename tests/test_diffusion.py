@@ -49,8 +49,8 @@ def test_farthest_point_sampling_spreads_over_clusters():
 
 def test_farthest_point_sampling_on_the_cpu_gives_the_torch_loops_indices():
     # The CPU path is a NumPy loop; the torch loop is the one CUDA runs. Maps must not
-    # depend on which one chose the centres.
-    cloud = _cloud(5120, seed=3) * torch.tensor([6.0, 5.0, 3.0]).view(1, 3, 1)
+    # depend on which one chose the centres. The cloud is a transposed view, as in mapping.
+    cloud = (_cloud(5120, seed=3) * torch.tensor([6.0, 5.0, 3.0]).view(1, 3, 1)).transpose(1, 2).contiguous().mT
     assert torch.equal(_farthest_point_sample_numpy(cloud, 1024), _farthest_point_sample_torch(cloud, 1024))
 
 

@@ -68,7 +68,8 @@ def _farthest_point_sample_numpy(coords_b3n: torch.Tensor, count: int) -> torch.
     """The same indices as the torch loop (same float32 arithmetic, same first-maximum
     ties), ~3x faster on the CPU, where each of the loop's tiny torch ops costs more in
     dispatch than in arithmetic and a score at mapping time runs 1,360 steps."""
-    clouds_b3n = coords_b3n.detach().numpy()
+    # Mapping passes a transposed (N, 3) view; strided NumPy steps would cost 2x.
+    clouds_b3n = np.ascontiguousarray(coords_b3n.detach().numpy())
     chosen = np.zeros((len(clouds_b3n), count), dtype=np.int64)
     for b, cloud_3n in enumerate(clouds_b3n):
         nearest_sq_n = np.full(cloud_3n.shape[1], np.inf, dtype=np.float32)
