@@ -66,7 +66,7 @@ def _farthest_point_sample_torch(coords_b3n: torch.Tensor, count: int) -> torch.
 
 def _farthest_point_sample_numpy(coords_b3n: torch.Tensor, count: int) -> torch.Tensor:
     """The same indices as the torch loop (same float32 arithmetic, same first-maximum
-    ties), ~3x faster on the CPU, where each of the loop's tiny torch ops costs more in
+    ties), 3-6x faster on the CPU, where each of the loop's tiny torch ops costs more in
     dispatch than in arithmetic and a score at mapping time runs 1,360 steps."""
     # Mapping passes a transposed (N, 3) view; strided NumPy steps would cost 2x.
     clouds_b3n = np.ascontiguousarray(coords_b3n.detach().numpy())
