@@ -14,14 +14,15 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import torch
+from diffusion_prior import ROOM
 
 from scrpriors.mapping.batch import make_batch
 from scrpriors.mapping.diffusion_prior import DiffusionPrior
 from scrpriors.mapping.losses import mapping_loss
+from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.diffusion import POINT_SCALE
 from scrpriors.nets.head import Head
 from scrpriors.nets.point_ops import _farthest_point_sample_numpy, _farthest_point_sample_torch
@@ -29,7 +30,6 @@ from scrpriors.priors.diffusion_model import load_diffusion_model
 from scrpriors.priors.point_clouds import load_centred
 from scrpriors.runtime import autocast
 
-ROOM = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scannet-scene0000_00" / "scene0000_00.bin"
 POINTS = 5120
 FEATURES = 512
 ITERATIONS = 10_000
@@ -70,7 +70,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.manual_seed(0)
     model = load_diffusion_model(args.prior).model
-    prior = DiffusionPrior(4000.0, model)
+    prior = DiffusionPrior(PRIORS["diffusion"].default_weight, model)
     rng = np.random.default_rng(0)
     room_n3 = load_centred(ROOM, rng)
     chosen = rng.choice(len(room_n3), POINTS, replace=False)
