@@ -20,6 +20,8 @@ from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.priors.diffusion_training import DiffusionTrainConfig
+from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
+from scrpriors.sfm.config import ReconstructConfig
 
 SCENE_HELP = (
     "a scene folder: an ACE split (rgb/, poses/, calibration/[, depth/]), a 7-Scenes scene "
@@ -58,6 +60,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
     _add_map(commands)
     _add_localize(commands)
+    _add_reconstruct(commands)
+    _add_evaluate_poses(commands)
     _add_fit_depth_prior(commands)
     _add_convert(commands)
     _add_synth(commands)
@@ -110,6 +114,63 @@ def _add_localize(commands: argparse._SubParsersAction) -> None:
     _add_scene_options(localize, "test")
     add_config_options(localize, RansacConfig)
     localize.set_defaults(run=_run_localize)
+
+
+def _add_reconstruct(commands: argparse._SubParsersAction) -> None:
+    reconstruct = commands.add_parser(
+        "reconstruct",
+        help="recover camera poses, focal length and a map from unposed images (ACE0)",
+        description="ACE0's neural structure-from-motion on IMAGES (a folder of .jpg/.png sorted by name, or any "
+        "readable scene, whose poses are ignored): a seed image mapped alone, rounds of mapping the registered "
+        "images with pose and focal refinement and re-registering every image, then a final refit. Writes OUT/ "
+        "poses_final.txt (name qw qx qy qz tx ty tz focal confidence, world-to-camera), map.pt (for `localize`), "
+        "point_cloud.ply, transforms.json (nerfstudio), colmap/ (text model) and summary.md with figures. An "
+        "interrupted run resumes from OUT.work/ at the round it was in when started again.",
+    )
+    reconstruct.add_argument("images", type=Path, metavar="IMAGES", help="a folder of images, or " + SCENE_HELP)
+    reconstruct.add_argument("out", type=Path, metavar="OUT", help="new folder to write")
+    reconstruct.add_argument(
+        "--preset",
+        choices=sorted(RECONSTRUCT_PRESETS),
+        default=None,
+        help="cpu: short rounds for a laptop CPU; paper: ACE0's (default: paper with CUDA, else cpu)",
+    )
+    reconstruct.add_argument(
+        "--depth", type=Path, help="16-bit mm depth PNGs matched by name, for the RGB-D priors (default: the scene's)"
+    )
+    reconstruct.add_argument(
+        "--seed-depth", type=Path, help="16-bit mm depth PNGs matched by name, used only to map the seed image"
+    )
+    _add_scene_options(reconstruct, "train")
+    cpu = RECONSTRUCT_PRESETS["cpu"]
+    notes = {name: f"paper: {getattr(ReconstructConfig(), name)}, cpu: {value}" for name, value in cpu.items()}
+    add_config_options(reconstruct, ReconstructConfig, skip=("preset",), defaults_note=notes)
+    reconstruct.set_defaults(run=_run_reconstruct)
+
+
+def _add_evaluate_poses(commands: argparse._SubParsersAction) -> None:
+    evaluate = commands.add_parser(
+        "evaluate-poses",
+        help="score a reconstruction's poses against ground truth (registration, ATE, RPE)",
+        description="Compare POSES (ACE0's poses_final.txt, or ACE's pose file) with the poses of GT_SCENE, "
+        "matched by image name. Registered: confidence above --min-confidence. The registered camera centres are "
+        "aligned to ground truth by a similarity fitted with RANSAC (3-camera minimal sets, inliers within "
+        "--inlier-threshold, least squares on the inliers), so that a few wild cameras do not tilt it. Reports ATE "
+        "RMSE, RPE RMSE between consecutive registered images, median errors, the percentage of all images within "
+        "5cm/5deg and 10cm/10deg, and the focal error when the ground truth is calibrated.",
+    )
+    evaluate.add_argument("poses", type=Path, metavar="POSES", help="pose file to evaluate")
+    evaluate.add_argument("truth", type=Path, metavar="GT_SCENE", help=SCENE_HELP)
+    evaluate.add_argument(
+        "--min-confidence", type=int, default=1000, help="inliers above which an image counts as registered "
+        "(default: 1000, the paper's)"
+    )
+    evaluate.add_argument(
+        "--inlier-threshold", type=float, default=0.1, help="metres: alignment inlier distance (default: 0.1)"
+    )
+    evaluate.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    _add_scene_options(evaluate, "train")
+    evaluate.set_defaults(run=_run_evaluate_poses)
 
 
 def _add_fit_depth_prior(commands: argparse._SubParsersAction) -> None:
@@ -267,6 +328,41 @@ def _run_localize(args: argparse.Namespace) -> None:
     print(f"{len(result.queries)} poses written to {args.poses_out} ({result.ms_per_frame:.0f} ms per image)")
     for line in result.summary.lines() if result.summary else ["no ground-truth poses: accuracy not computed"]:
         print(line)
+
+
+def _run_reconstruct(args: argparse.Namespace) -> None:
+    import torch
+
+    from scrpriors.mapping.config import default_preset
+    from scrpriors.sfm.config import config_from_preset
+    from scrpriors.sfm.inputs import prepare_input
+    from scrpriors.sfm.reconstruct import reconstruct
+
+    preset = args.preset or default_preset(torch.cuda.is_available())
+    config = config_from_preset(preset, **config_overrides(args, ReconstructConfig))
+    needs_depth = config.prior in PRIORS and PRIORS[config.prior].needs_depth
+    scene = _scene(args, args.images)
+    inputs = prepare_input(scene, config.focal, args.depth, args.seed_depth, use_scene_depth=needs_depth)
+    print(f"reconstructing {len(inputs)} images of {args.images} (preset {preset}, prior {config.prior})")
+    result = reconstruct(inputs, args.out, config)
+    print(
+        f"{result.registered} of {result.images} images registered in {len(result.rounds) - 2} rounds, "
+        f"focal {result.focal:.1f} px, {result.seconds / 60:.1f} min; written to {result.out}"
+    )
+    if result.registered <= 1:
+        print("nothing registered beyond the seed: poses_final.txt lists every image with confidence 0")
+
+
+def _run_evaluate_poses(args: argparse.Namespace) -> None:
+    from scrpriors.eval.pose_evaluation import evaluate_poses, write_evaluation
+    from scrpriors.sfm.poses_file import read_poses_file
+
+    entries = read_poses_file(args.poses)
+    evaluation = evaluate_poses(entries, _scene(args, args.truth), args.min_confidence, args.inlier_threshold)
+    print(evaluation.table())
+    if args.json:
+        write_evaluation(args.json, evaluation)
+        print(f"written to {args.json}")
 
 
 def _run_fit_depth_prior(args: argparse.Namespace) -> None:

@@ -6,12 +6,12 @@ import logging
 import re
 from pathlib import Path
 
-from scrpriors.data import ace_format, seven_scenes
+from scrpriors.data import ace_format, image_folder, seven_scenes
 from scrpriors.data.scene import DatasetError, Scene
 
 logger = logging.getLogger(__name__)
 
-LAYOUTS = ("auto", "ace", "7scenes", "7scenes-flat", "flat")
+LAYOUTS = ("auto", "ace", "7scenes", "7scenes-flat", "flat", "images")
 """Folder layouts `load_scene` reads; 'auto' recognises them from the folder's content."""
 
 
@@ -46,10 +46,12 @@ def detect_layout(folder: Path) -> str:
             logger.info("%s: 7-Scenes Kinect depth intrinsics found; using the 7-Scenes RGB model", folder)
             return "7scenes-flat"
         return "flat"
+    if image_folder.is_image_folder(folder):
+        return "images"
     raise DatasetError(
         f"{folder}: not a readable scene folder. Expected an ACE split (rgb/, poses/, "
         "calibration/), a 7-Scenes scene (TrainSplit.txt, seq-XX/), or frame-XXXXXX.* files "
-        "with camera-intrinsics.txt"
+        "with camera-intrinsics.txt, or a folder of .jpg/.png images"
     )
 
 
@@ -69,6 +71,8 @@ def load_scene(folder: str | Path, split: str = "train", frames: str = "all", la
         scene = ace_format.read_ace_split(folder)
     elif layout == "7scenes":
         scene = seven_scenes.read_original_layout(folder, split)
+    elif layout == "images":
+        scene = image_folder.read_image_folder(folder)
     else:
         scene = seven_scenes.read_flat_folder(folder, kinect=layout == "7scenes-flat")
     indices = select_frames(len(scene), frames)

@@ -67,6 +67,8 @@ class Scene:
 
     root: Path
     frames: tuple[Frame, ...]
+    calibrated: bool = True
+    """False when the frames' intrinsics are a guess (a plain folder of images)."""
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -80,4 +82,4 @@ class Scene:
         return all(frame.depth is not None for frame in self.frames)
 
     def subset(self, indices: list[int]) -> Scene:
-        return Scene(self.root, tuple(self.frames[i] for i in indices))
+        return Scene(self.root, tuple(self.frames[i] for i in indices), self.calibrated)

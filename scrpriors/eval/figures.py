@@ -9,7 +9,7 @@ import numpy as np
 from scrpriors.atomic import write_atomically
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,8 +18,8 @@ def _pyplot():
     return plt
 
 
-def _save(figure, path: Path) -> Path:
-    plt = _pyplot()
+def save_figure(figure, path: Path) -> Path:
+    plt = pyplot()
     write_atomically(path, lambda tmp: figure.savefig(tmp, format="png", dpi=110, bbox_inches="tight"))
     plt.close(figure)
     return path
@@ -27,7 +27,7 @@ def _save(figure, path: Path) -> Path:
 
 def error_cdf(path: Path, translation_errors_cm: dict[str, np.ndarray], max_cm: float = 50.0) -> Path:
     """Fraction of queries below each translation error, one curve per method."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axis = plt.subplots(figsize=(5, 3.5))
     for name, errors in translation_errors_cm.items():
         ordered = np.sort(np.nan_to_num(errors, nan=np.inf))
@@ -36,7 +36,7 @@ def error_cdf(path: Path, translation_errors_cm: dict[str, np.ndarray], max_cm: 
     axis.set_title("Cumulative error distribution")
     axis.grid(alpha=0.3)
     axis.legend()
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def trajectories(
@@ -46,7 +46,7 @@ def trajectories(
 
     The view is the ground truth's extent plus a margin, so that a few wild estimates do
     not shrink the scene to a dot; each legend entry counts the estimates left outside."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axis = plt.subplots(figsize=(8, 5))
     known_xy = np.concatenate([mapping_xyz[:, :2], query_xyz[:, :2]])
     low, high = known_xy.min(0) - 1.0, known_xy.max(0) + 1.0
@@ -59,12 +59,12 @@ def trajectories(
     axis.set(aspect="equal", xlabel="x (m)", ylabel="y (m)", title="Camera trajectories (top view)")
     axis.set(xlim=(low[0], high[0]), ylim=(low[1], high[1]))
     axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1))
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def point_cloud_errors(path: Path, clouds: dict[str, tuple[np.ndarray, np.ndarray]], max_error_m: float = 0.5) -> Path:
     """Top view of each map's predicted points, coloured by distance to the true surface."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axes = plt.subplots(1, len(clouds), figsize=(5 * len(clouds), 4.6), squeeze=False)
     for axis, (name, (points, errors)) in zip(axes[0], clouds.items(), strict=True):
         order = np.argsort(-errors)
@@ -74,12 +74,12 @@ def point_cloud_errors(path: Path, clouds: dict[str, tuple[np.ndarray, np.ndarra
         within = 100 * np.mean(errors < 0.1)
         axis.set(aspect="equal", xlabel="x (m)", ylabel="y (m)", title=f"{name}: {within:.0f}% within 10 cm")
     figure.colorbar(shown, ax=axes[0].tolist(), label="error (m)")
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def frame_and_depth(path: Path, rgb: np.ndarray, depths_m: dict[str, np.ndarray]) -> Path:
     """One frame beside its measured depth and each map's predicted depth."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axes = plt.subplots(1, 1 + len(depths_m), figsize=(3.6 * (1 + len(depths_m)), 3))
     axes[0].imshow(rgb)
     axes[0].set_title("frame")
@@ -90,12 +90,12 @@ def frame_and_depth(path: Path, rgb: np.ndarray, depths_m: dict[str, np.ndarray]
     for axis in axes:
         axis.axis("off")
     figure.colorbar(shown, ax=axes.tolist(), label="depth (m)", shrink=0.8)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def point_cloud_gallery(path: Path, clouds_n3: list[np.ndarray], title: str) -> Path:
     """Each cloud in 3D, coloured by the coordinate with the least spread (height for rooms)."""
-    plt = _pyplot()
+    plt = pyplot()
     columns = min(4, len(clouds_n3))
     rows = -(-len(clouds_n3) // columns)
     figure = plt.figure(figsize=(3.2 * columns, 3.2 * rows))
@@ -106,4 +106,4 @@ def point_cloud_gallery(path: Path, clouds_n3: list[np.ndarray], title: str) -> 
         axis.set_box_aspect(np.ptp(cloud, axis=0) + 1e-6)
         axis.set_axis_off()
     figure.suptitle(title)
-    return _save(figure, path)
+    return save_figure(figure, path)

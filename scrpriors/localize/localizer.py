@@ -19,6 +19,7 @@ from scrpriors.localize.ransac import RansacConfig, estimate_pose
 from scrpriors.mapfile import load_map
 from scrpriors.nets.encoder import load_encoder
 from scrpriors.nets.image_input import (
+    SHORT_SIDE,
     crop_to_stride,
     feature_pixels,
     normalise,
@@ -84,14 +85,29 @@ class ScenePredictor:
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
         """(N, 2) pixels, (N, 3) world coordinates, and the intrinsics of the resized image
         those pixels refer to."""
-        gray, intrinsics = resize_to_short_side(to_gray(frame.load_rgb()), frame.intrinsics, self.scene_map.short_side)
-        gray = crop_to_stride(gray)
-        intrinsics = intrinsics.with_size(gray.shape[1], gray.shape[0])
-        with inference_context(self.device):
-            features = self.encoder(normalise(gray).to(self.device, memory_format=torch.channels_last))
-            coords_b3hw = self.scene_map.head.predict_map(features)
-        coords_n3 = coords_b3hw[0].float().reshape(3, -1).T.cpu().numpy()
-        return feature_pixels(*gray.shape), coords_n3, intrinsics
+        return predict_coordinates(
+            self.encoder, self.scene_map.head, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side
+        )
+
+
+def predict_coordinates(
+    encoder: nn.Module,
+    head: nn.Module,
+    rgb_hw3: np.ndarray,
+    intrinsics: Intrinsics,
+    device: torch.device,
+    short_side: int = SHORT_SIDE,
+) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
+    """Scene coordinates of an image as ACE predicts them: (N, 2) pixels, (N, 3) world
+    coordinates, and the intrinsics of the resized image those pixels refer to."""
+    gray, intrinsics = resize_to_short_side(to_gray(rgb_hw3), intrinsics, short_side)
+    gray = crop_to_stride(gray)
+    intrinsics = intrinsics.with_size(gray.shape[1], gray.shape[0])
+    with inference_context(device):
+        features = encoder(normalise(gray).to(device, memory_format=torch.channels_last))
+        coords_b3hw = head.predict_map(features)
+    coords_n3 = coords_b3hw[0].float().reshape(3, -1).T.cpu().numpy()
+    return feature_pixels(*gray.shape), coords_n3, intrinsics
 
 
 def localize_scene(

@@ -19,7 +19,7 @@ class AugmentedView:
     valid_hw: np.ndarray
     """bool: pixel shows the original image (not rotation padding)."""
     depth_hw: np.ndarray | None
-    """metres, 0 = invalid, aligned with gray_hw."""
+    """metres, 0 = invalid, aligned with gray_hw: (H, W), or (H, W, C) for C depth maps warped alike."""
     intrinsics: Intrinsics
     cam_to_world: np.ndarray
 

@@ -53,11 +53,11 @@ class TrainingBuffer:
         return cls(**torch.load(path, map_location="cpu", weights_only=True))
 
 
-def _sample_view(
+def sample_view(
     view: AugmentedView, encoder: nn.Module, count: int, device: torch.device, rng: np.random.Generator
 ) -> tuple[torch.Tensor, np.ndarray, np.ndarray | None] | None:
     """`count` features drawn with replacement over the view's valid pixels: (count, 512)
-    features, (count, 2) pixels and (count,) depths; None if no pixel is valid."""
+    features, (count, 2) pixels and (count,) or (count, C) depths; None if no pixel is valid."""
     feature_map = encoder(normalise(view.gray_hw).to(device, memory_format=torch.channels_last))[0]
     channels, rows, cols = feature_map.shape
     pixels_f2 = feature_pixels(rows * OUTPUT_STRIDE, cols * OUTPUT_STRIDE)
@@ -96,7 +96,7 @@ def build_buffer(
                 depth = frame.load_depth_m() if use_depth else None
                 view = augment_view(to_gray(frame.load_rgb()), depth, frame.intrinsics, frame.cam_to_world, config, rng)
                 take = min(config.samples_per_image, size - filled)
-                sample = _sample_view(view, encoder, take, device, rng)
+                sample = sample_view(view, encoder, take, device, rng)
                 if sample is None:
                     continue
                 features, pixels, depths = sample

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 from scrpriors.nets.encoder import SHIPPED
-from scrpriors.settings import setting
+from scrpriors.settings import config_with_preset, setting
 
 DEFAULT_ENCODER = SHIPPED
 """Maps use the encoder weights shipped in the package unless told otherwise."""
@@ -56,11 +56,4 @@ def default_preset(cuda_available: bool) -> str:
 
 def config_from_preset(preset: str, **overrides) -> MappingConfig:
     """The preset's settings with `overrides` (None values are ignored) on top."""
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    known = {f.name for f in fields(MappingConfig)}
-    unknown = set(overrides) - known
-    if unknown:
-        raise ValueError(f"unknown mapping settings: {', '.join(sorted(unknown))}")
-    given = {k: v for k, v in overrides.items() if v is not None}
-    return replace(MappingConfig(), **{**PRESETS[preset], **given, "preset": preset})
+    return config_with_preset(MappingConfig, PRESETS, preset, **overrides)

@@ -27,15 +27,17 @@ def soft_clamped(error_b: torch.Tensor, tau: float) -> torch.Tensor:
     return tau * torch.tanh(error_b / tau)
 
 
-def mapping_loss(batch: ScrBatch, structure: str, prior: Prior | None) -> torch.Tensor:
+def mapping_loss(batch: ScrBatch, structure: str, prior: Prior | None, tau: float | None = None) -> torch.Tensor:
     """Scalar loss of a batch.
 
     'ace': soft-clamped reprojection error for valid predictions plus an L1 pull towards
     a point 10 m along the ray for invalid ones. 'probabilistic' (the paper's maximum
     likelihood view): soft-clamped reprojection error for all predictions. Either way the
-    prior's weighted term is added; samples a prior claims are left to it.
+    prior's weighted term is added; samples a prior claims are left to it. `tau` fixes the
+    soft clamp (ACE0's rounds use 50 px); None shrinks it over the run as ACE does.
     """
-    tau = soft_clamp_tau(batch.iteration, batch.total_iterations)
+    if tau is None:
+        tau = soft_clamp_tau(batch.iteration, batch.total_iterations)
     claimed = prior.claimed_b(batch) if prior is not None else None
     unclaimed = torch.ones_like(batch.reprojection_error_b, dtype=torch.bool)
     if claimed is not None:

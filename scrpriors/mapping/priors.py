@@ -123,14 +123,16 @@ class PriorSpec:
     default_structure: str
     """'ace' or 'probabilistic'."""
     description: str
+    needs_depth: bool = False
+    """Measured depth for every image."""
 
 
 PRIORS: dict[str, PriorSpec] = {
     "none": PriorSpec(0.0, "ace", "no prior: ACE's loss alone"),
     "laplace-nll": PriorSpec(0.1, "probabilistic", "NLL of depth under Laplace(mu, b)"),
     "laplace-wd": PriorSpec(0.1, "probabilistic", "Wasserstein distance of depths to Laplace(mu, b)"),
-    "rgbd-laplace": PriorSpec(1.0, "probabilistic", "Laplace NLL centred at measured depth, b' = 0.1 m"),
-    "dsac-rgbd": PriorSpec(1.0, "ace", "DSAC* RGB-D baseline: distance to depth-derived coordinates"),
+    "rgbd-laplace": PriorSpec(1.0, "probabilistic", "Laplace NLL centred at measured depth, b' = 0.1 m", True),
+    "dsac-rgbd": PriorSpec(1.0, "ace", "DSAC* RGB-D baseline: distance to depth-derived coordinates", True),
     "diffusion": PriorSpec(4000.0, "ace", "score of a point-cloud DDPM (--diffusion-prior), from 20% of training"),
 }
 

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from scrpriors.atomic import atomic_folder
-from scrpriors.data.synthetic.pointcloud import write_ply
+from scrpriors.export.ply import write_ply
 from scrpriors.eval.figures import point_cloud_gallery
 from scrpriors.nets.diffusion import POINT_SCALE, Diffusion
 from scrpriors.priors.diffusion_model import load_diffusion_model

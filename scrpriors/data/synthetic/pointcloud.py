@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from scrpriors.atomic import write_atomically
 from scrpriors.data.synthetic.renderer import Renderer
 
 
@@ -17,12 +16,6 @@ def sample_point_cloud(renderer: Renderer, count: int, seed: int) -> tuple[np.nd
     points, faces = trimesh.sample.sample_surface(renderer.mesh, count, seed=seed)
     colours = np.clip(np.round(renderer.colours(points, faces) * 255), 0, 255).astype(np.uint8)
     return points.astype(np.float32), colours
-
-
-def write_ply(path: Path, points_n3: np.ndarray, colours_n3: np.ndarray) -> Path:
-    """Binary PLY with x, y, z, red, green, blue, as ScanNet's *_vh_clean.ply vertices."""
-    cloud = trimesh.PointCloud(points_n3, colors=colours_n3)
-    return write_atomically(path, lambda tmp: tmp.write_bytes(cloud.export(file_type="ply")))
 
 
 POINT_FILES = (".ply", ".npz", ".bin")

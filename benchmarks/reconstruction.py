@@ -1,0 +1,150 @@
+"""Reconstruction from unposed images (ACE0) on RedKitchen, against ground truth, beside COLMAP.
+
+    python benchmarks/reconstruction.py [--every 5] [--variants none laplace-nll ...] [--colmap]
+        [--preset cpu] [--seed S] [--out runs/reconstruction]
+
+Every EVERY-th of RedKitchen's 1000 frames is reconstructed without its poses (ground truth
+only scores). Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor
+depth), or 'none-focal' (no prior, the focal length refined from 0.7 x the diagonal instead of
+the calibrated 525 px). --colmap adds pycolmap (SIFT, sequential matching, incremental mapping,
+f fixed at 525) on the same images. Registration counts images with more than 1000 inliers
+(the paper's criterion; COLMAP: images in its largest model). Rows accumulate in
+OUT/results.json (re-running a (frames, variant, preset, seed) replaces its row).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from scrpriors.atomic import write_text_atomically
+from scrpriors.data import load_scene
+from scrpriors.data.scene import Scene
+from scrpriors.eval.pose_evaluation import PAPER_MIN_CONFIDENCE, evaluate_poses
+from scrpriors.mapping.priors import PRIORS
+from scrpriors.sfm.config import config_from_preset
+from scrpriors.sfm.inputs import prepare_input
+from scrpriors.sfm.outputs import POSES_FILE
+from scrpriors.sfm.poses_file import PoseEntry, read_poses_file
+from scrpriors.sfm.reconstruct import reconstruct
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
+VARIANTS = tuple(PRIORS) + ("none-focal", "none-far")
+
+
+def _key(row: dict) -> tuple:
+    return row["frames"], row["variant"], row["preset"], row["seed"]
+
+
+def _row(evaluation, minutes: float) -> dict:
+    return {
+        "registered_percent": evaluation.registration_percent,
+        "ate_cm": 100 * evaluation.ate_rmse_m,
+        "rpe_cm": 100 * evaluation.rpe_translation_rmse_m,
+        "rpe_deg": evaluation.rpe_rotation_rmse_deg,
+        "median_cm": 100 * evaluation.median_translation_m,
+        "median_deg": evaluation.median_rotation_deg,
+        "within_5cm5deg": evaluation.percent_within["5cm/5deg"],
+        "within_10cm10deg": evaluation.percent_within["10cm/10deg"],
+        "scale": evaluation.scale,
+        "focal_error_percent": evaluation.focal_error_percent,
+        "minutes": minutes,
+    }
+
+
+def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path) -> dict:
+    prior = "none" if variant.startswith("none") else variant
+    seeding = "far" if variant == "none-far" else "laplace"
+    config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding)
+    source = replace(scene, calibrated=False) if variant == "none-focal" else scene
+    inputs = prepare_input(source, use_scene_depth=PRIORS[prior].needs_depth)
+    if out.exists():
+        shutil.rmtree(out)
+    start = time.perf_counter()
+    result = reconstruct(inputs, out, config)
+    minutes = (time.perf_counter() - start) / 60
+    evaluation = evaluate_poses(read_poses_file(out / POSES_FILE), scene, PAPER_MIN_CONFIDENCE)
+    return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal}
+
+
+def run_colmap(scene: Scene, out: Path) -> dict:
+    import pycolmap
+
+    if out.exists():
+        shutil.rmtree(out)
+    images = out / "images"
+    images.mkdir(parents=True)
+    for frame in scene.frames:
+        (images / frame.name).symlink_to(frame.image_path.resolve())
+    k = scene.frames[0].intrinsics
+    start = time.perf_counter()
+    database = out / "database.db"
+    reader = pycolmap.ImageReaderOptions(camera_model="SIMPLE_PINHOLE", camera_params=f"{k.fx},{k.cx},{k.cy}")
+    pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                              device=pycolmap.Device.cpu)
+    pycolmap.match_sequential(database, device=pycolmap.Device.cpu)
+    options = pycolmap.IncrementalPipelineOptions(ba_refine_focal_length=False, ba_refine_principal_point=False)
+    models = pycolmap.incremental_mapping(database, images, out / "sparse", options)
+    minutes = (time.perf_counter() - start) / 60
+    model = max(models.values(), key=lambda m: m.num_reg_images()) if models else None
+    posed = {}
+    if model is not None:
+        for image in model.images.values():
+            world_to_cam = np.eye(4)
+            world_to_cam[:3] = image.cam_from_world().matrix()
+            posed[image.name] = np.linalg.inv(world_to_cam)
+    entries = [PoseEntry(f.name, posed.get(f.name, np.eye(4)), k.fx, 1 if f.name in posed else 0) for f in scene.frames]
+    return _row(evaluate_poses(entries, scene, 0), minutes) | {"rounds": 0, "focal_px": k.fx}
+
+
+def _table(rows: list[dict]) -> str:
+    lines = [
+        "| images | variant | preset | seed | registered % | ATE cm | RPE cm / deg | median cm / deg "
+        "| 5cm/5deg % | 10cm/10deg % | scale | focal px | rounds | minutes |",
+        "|---" * 14 + "|",
+    ]
+    for r in sorted(rows, key=_key):
+        lines.append(
+            f"| {r['frames']} | {r['variant']} | {r['preset']} | {r['seed']} | {r['registered_percent']:.1f} "
+            f"| {r['ate_cm']:.1f} | {r['rpe_cm']:.1f} / {r['rpe_deg']:.2f} | {r['median_cm']:.1f} / {r['median_deg']:.2f} "
+            f"| {r['within_5cm5deg']:.1f} | {r['within_10cm10deg']:.1f} | {r['scale']:.3f} | {r['focal_px']:.1f} "
+            f"| {r['rounds']} | {r['minutes']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--every", type=int, default=5, help="reconstruct every K-th frame (default: 5)")
+    parser.add_argument("--variants", nargs="*", default=["none"], choices=VARIANTS)
+    parser.add_argument("--colmap", action="store_true", help="also run COLMAP (pycolmap) on the same images")
+    parser.add_argument("--preset", default="cpu", choices=("cpu", "paper"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("runs/reconstruction"))
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    scene = load_scene(DATA, frames=f"every:{args.every}")
+    results_path = args.out / "results.json"
+    rows = json.loads(results_path.read_text()) if results_path.is_file() else []
+    runs = [(v, lambda v=v: run_variant(scene, v, args.preset, args.seed, args.out / f"{len(scene)}-{v}-{args.seed}"))
+            for v in args.variants]
+    if args.colmap:
+        runs.append(("colmap", lambda: run_colmap(scene, args.out / f"{len(scene)}-colmap")))
+    for variant, run in runs:
+        row = {"frames": len(scene), "variant": variant, "preset": args.preset if variant != "colmap" else "-",
+               "seed": args.seed if variant != "colmap" else 0} | run()
+        rows = [r for r in rows if _key(r) != _key(row)] + [row]
+        write_text_atomically(results_path, json.dumps(rows, indent=1) + "\n")
+        print(_table([row]))
+    print(_table(rows))
+
+
+if __name__ == "__main__":
+    main()

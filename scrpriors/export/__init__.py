@@ -1,0 +1,1 @@
+"""Writers of what other tools read: point clouds, COLMAP models, nerfstudio transforms."""

@@ -1,0 +1,112 @@
+"""Everything `reconstruct` writes into OUT/, staged and renamed into place at once."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from scrpriors.atomic import atomic_folder, write_text_atomically
+from scrpriors.export.colmap import ColmapImage, write_colmap_text
+from scrpriors.export.nerfstudio import NerfstudioFrame, write_transforms
+from scrpriors.export.ply import write_ply
+from scrpriors.geometry import invert_pose
+from scrpriors.mapfile import save_map
+from scrpriors.nets.encoder import EncoderIdentity
+from scrpriors.nets.head import Head
+from scrpriors.sfm.config import ReconstructConfig
+from scrpriors.sfm.figures import rounds_plot, top_view
+from scrpriors.sfm.inputs import ReconstructionInput
+from scrpriors.sfm.poses_file import PoseEntry, write_poses_file
+from scrpriors.sfm.registration import Registration, with_focal_factor
+
+if TYPE_CHECKING:
+    from scrpriors.sfm.reconstruct import RoundRecord
+
+POSES_FILE = "poses_final.txt"
+MAP_FILE = "map.pt"
+PLY_FILE = "point_cloud.ply"
+POINTS_PER_IMAGE = 1000
+"""Most points of one image in the exported point cloud and COLMAP model."""
+
+
+def _subsample(count: int, rng: np.random.Generator) -> np.ndarray:
+    return np.sort(rng.permutation(count)[:POINTS_PER_IMAGE])
+
+
+def _summary(
+    inputs: ReconstructionInput, registered_n: np.ndarray, focal: float, history: list[RoundRecord], points: int
+) -> str:
+    count = len(inputs)
+    lines = [
+        "# Reconstruction",
+        "",
+        f"{int(registered_n.sum())} of {count} images registered ({100 * registered_n.mean():.1f} %), "
+        f"focal length {focal:.1f} px, {points} points, {sum(r.seconds for r in history) / 60:.1f} min.",
+        "",
+    ]
+    if registered_n.sum() <= 1:
+        lines += ["**Nothing registered beyond the seed image**: the poses file lists every image, with "
+                  "confidence 0 for those not registered.", ""]
+    lines += ["| round | images mapped | registered after | focal px | iterations | seconds |",
+              "|---|---|---|---|---|---|"]
+    for r in history:
+        name = "seed" if r.round == 0 else ("final refit" if r is history[-1] else str(r.round))
+        lines.append(f"| {name} | {r.mapped} | {r.registered} | {r.focal:.1f} | {r.iterations} | {r.seconds:.0f} |")
+    lines += ["", "![cameras and point cloud](top_view.png)", "", "![rounds](rounds.png)", ""]
+    return "\n".join(lines)
+
+
+def write_outputs(
+    out: Path,
+    inputs: ReconstructionInput,
+    registration: Registration,
+    ever_registered_n: np.ndarray,
+    focal_factor: float,
+    head: Head,
+    encoder: EncoderIdentity,
+    config: ReconstructConfig,
+    history: list[RoundRecord],
+) -> None:
+    registered_n = registration.inliers_n > config.registration_confidence
+    rng = np.random.default_rng(config.seed)
+    entries, colmap_images, nerf_frames, clouds, colours = [], [], [], [], []
+    for index, frame in enumerate(inputs.frames):
+        cam_to_world = invert_pose(registration.world_to_cam_n44[index])
+        intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
+        confidence = int(registration.inliers_n[index]) if ever_registered_n[index] else 0
+        entries.append(PoseEntry(frame.name, cam_to_world, intrinsics.fx, confidence))
+        if not registered_n[index]:
+            continue
+        points = registration.points[index]
+        keep = _subsample(len(points.coords_k3), rng)
+        colmap_images.append(ColmapImage(frame.name, cam_to_world, intrinsics, points.pixels_k2[keep],
+                                         points.coords_k3[keep], points.colours_k3[keep]))
+        nerf_frames.append(NerfstudioFrame(index, frame.image_path, cam_to_world, intrinsics))
+        clouds.append(points.coords_k3[keep])
+        colours.append(points.colours_k3[keep])
+    cloud_n3 = np.concatenate(clouds) if clouds else np.zeros((0, 3), np.float32)
+    colour_n3 = np.concatenate(colours) if colours else np.zeros((0, 3), np.uint8)
+    with atomic_folder(out) as staging:
+        write_poses_file(staging / POSES_FILE, entries)
+        save_map(staging / MAP_FILE, head.cpu(), encoder, asdict(config))
+        write_ply(staging / PLY_FILE, cloud_n3.astype(np.float32), colour_n3)
+        if nerf_frames:
+            write_transforms(staging / "transforms.json", nerf_frames, PLY_FILE)
+        write_colmap_text(staging / "colmap", colmap_images)
+        centres = np.stack([invert_pose(registration.world_to_cam_n44[i])[:3, 3]
+                            for i in np.flatnonzero(registered_n)]) if registered_n.any() else np.zeros((0, 3))
+        if len(centres):
+            top_view(staging / "top_view.png", centres, cloud_n3, colour_n3)
+        rounds_plot(staging / "rounds.png", list(range(len(history))),
+                    [100 * r.registered / len(inputs) for r in history], [r.focal for r in history])
+        write_text_atomically(staging / "summary.md",
+                              _summary(inputs, registered_n, inputs.frames[0].intrinsics.fx * focal_factor,
+                                       history, len(cloud_n3)))
+        write_text_atomically(staging / "reconstruction.json", json.dumps(
+            {"images": len(inputs), "registered": int(registered_n.sum()),
+             "focal_px": inputs.frames[0].intrinsics.fx * focal_factor,
+             "rounds": [asdict(r) for r in history]}, indent=2) + "\n")

@@ -1,0 +1,67 @@
+"""ACE0's pose file: `name qw qx qy qz tx ty tz focal confidence` per image, the pose
+world-to-camera (OpenCV axes), the focal length in pixels of the original image, the
+confidence an inlier count. ACE's relocalization files (11 fields) read as well."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from scrpriors.atomic import write_text_atomically
+from scrpriors.geometry import invert_pose, quaternion_to_rotation, rotation_to_quaternion
+
+
+@dataclass(frozen=True)
+class PoseEntry:
+    name: str
+    cam_to_world: np.ndarray
+    focal: float
+    """nan where the file holds none (ACE's format)."""
+    confidence: int
+
+
+def pose_entry_line(entry: PoseEntry) -> str:
+    world_to_cam = invert_pose(entry.cam_to_world)
+    qw, qx, qy, qz = rotation_to_quaternion(world_to_cam[:3, :3])
+    tx, ty, tz = world_to_cam[:3, 3]
+    return (
+        f"{entry.name} {qw:.8f} {qx:.8f} {qy:.8f} {qz:.8f} {tx:.6f} {ty:.6f} {tz:.6f} "
+        f"{entry.focal:.4f} {entry.confidence}"
+    )
+
+
+def write_poses_file(path: Path, entries: list[PoseEntry]) -> Path:
+    for entry in entries:
+        if " " in entry.name:
+            raise ValueError(f"{entry.name!r}: image names in a pose file cannot contain spaces")
+    return write_text_atomically(path, "".join(pose_entry_line(e) + "\n" for e in entries))
+
+
+def read_poses_file(path: Path) -> list[PoseEntry]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: pose file not found")
+    entries = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        if len(parts) not in (10, 11):
+            raise ValueError(
+                f"{path}:{number}: expected 10 fields (name qw qx qy qz tx ty tz focal confidence) "
+                f"or ACE's 11, found {len(parts)}"
+            )
+        try:
+            values = np.array(parts[1:], dtype=np.float64)
+        except ValueError as error:
+            raise ValueError(f"{path}:{number}: {error}") from error
+        if not np.all(np.isfinite(values[:7])):
+            raise ValueError(f"{path}:{number}: the pose of {parts[0]} is not finite")
+        world_to_cam = np.eye(4)
+        world_to_cam[:3, :3] = quaternion_to_rotation(values[:4])
+        world_to_cam[:3, 3] = values[4:7]
+        focal = values[7] if len(parts) == 10 else float("nan")
+        entries.append(PoseEntry(parts[0], invert_pose(world_to_cam), float(focal), int(values[-1])))
+    return entries

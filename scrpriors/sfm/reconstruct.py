@@ -1,0 +1,321 @@
+"""`reconstruct`: ACE0's neural structure-from-motion loop, resumable round by round.
+
+Seed (one image mapped alone, the best of a few candidates) -> rounds of mapping the
+registered images with their current poses (warm-started head, pose and focal refinement)
+and re-registering every image -> when registration stops growing, a fresh head refitted
+on all registered images -> a last registration gives the poses written out.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scrpriors.atomic import write_atomically
+from scrpriors.data.scene import DatasetError
+from scrpriors.localize.ransac import RansacConfig
+from scrpriors.mapping.config import MappingConfig
+from scrpriors.mapping.priors import PRIORS, Prior, build_prior
+from scrpriors.nets.encoder import load_encoder
+from scrpriors.nets.head import Head
+from scrpriors.runtime import resolve_device
+from scrpriors.sfm.config import ACE0_PRIOR_WEIGHTS, SEED_DEPTHS, ReconstructConfig
+from scrpriors.sfm.features import MEASURED, FeatureCache, build_feature_cache
+from scrpriors.sfm.inputs import ReconstructionInput
+from scrpriors.sfm.outputs import write_outputs
+from scrpriors.sfm.registration import Registration, register_images, with_focal_factor
+from scrpriors.sfm.schedule import OneCycle, WarmupCooldown
+from scrpriors.sfm.seeding import ROUND_TAU, choose_seed
+from scrpriors.sfm.training import TrainingPlan, train_head
+
+logger = logging.getLogger(__name__)
+
+STOP_RATE = 0.99
+MIN_GAIN = 0.01
+"""ACE0's stopping rule: all but 1 % registered, or less than 1 % gained over the best round."""
+
+
+@dataclass
+class RoundRecord:
+    round: int
+    """0 for the seed."""
+    mapped: int
+    """Images mapped in this round."""
+    registered: int
+    """Images registered after it."""
+    focal: float
+    """Focal length of the first image after it, original pixels."""
+    iterations: int
+    seconds: float
+
+
+@dataclass
+class ReconstructionResult:
+    out: Path
+    images: int
+    registered: int
+    rounds: list[RoundRecord]
+    focal: float
+    seconds: float
+
+
+@dataclass
+class _State:
+    """Where a run stands after the seed or a round: enough to carry on from there."""
+
+    round: int
+    head: dict
+    world_to_cam_n44: np.ndarray
+    inliers_n: np.ndarray
+    ever_registered_n: np.ndarray
+    focal_factor: float
+    best_rate: float
+    history: list[RoundRecord]
+    seconds: float
+    finished: bool
+    """The rounds are over: what remains is the final refit."""
+
+    def to_payload(self) -> dict:
+        return {
+            "round": self.round,
+            "head": self.head,
+            "world_to_cam_n44": torch.from_numpy(self.world_to_cam_n44),
+            "inliers_n": torch.from_numpy(self.inliers_n),
+            "ever_registered_n": torch.from_numpy(self.ever_registered_n),
+            "focal_factor": self.focal_factor,
+            "best_rate": self.best_rate,
+            "history": [asdict(r) for r in self.history],
+            "seconds": self.seconds,
+            "finished": self.finished,
+        }
+
+    @classmethod
+    def from_payload(cls, payload: dict) -> _State:
+        return cls(
+            payload["round"],
+            payload["head"],
+            payload["world_to_cam_n44"].numpy(),
+            payload["inliers_n"].numpy(),
+            payload["ever_registered_n"].numpy(),
+            payload["focal_factor"],
+            payload["best_rate"],
+            [RoundRecord(**r) for r in payload["history"]],
+            payload["seconds"],
+            payload["finished"],
+        )
+
+
+class _WorkFolder:
+    """OUT.work beside the output: the state after the last finished stage."""
+
+    def __init__(self, out: Path, fingerprint: str) -> None:
+        self.folder = out.with_name(out.name + ".work")
+        stamp = self.folder / "fingerprint.txt"
+        if self.folder.exists() and (not stamp.is_file() or stamp.read_text() != fingerprint):
+            logger.warning("%s: left by a run with other inputs or settings; starting afresh", self.folder)
+            shutil.rmtree(self.folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(fingerprint)
+
+    @property
+    def state_path(self) -> Path:
+        return self.folder / "state.pt"
+
+    def save(self, state: _State) -> None:
+        write_atomically(self.state_path, lambda tmp: torch.save(state.to_payload(), tmp))
+
+    def load(self) -> _State | None:
+        if not self.state_path.is_file():
+            return None
+        return _State.from_payload(torch.load(self.state_path, map_location="cpu", weights_only=True))
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _fingerprint(inputs: ReconstructionInput, config: ReconstructConfig, encoder_sha: str) -> str:
+    settings = {k: v for k, v in asdict(config).items() if k != "device"}
+    files = []
+    for frame in inputs.frames:
+        paths = [frame.image_path] + ([frame.depth.path] if frame.depth else [])
+        files.append([frame.name] + [[str(p), p.stat().st_size, p.stat().st_mtime_ns] for p in paths])
+    payload = {"config": settings, "files": files, "encoder": encoder_sha,
+               "intrinsics": [asdict(f.intrinsics) for f in inputs.frames]}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def _prior(config: ReconstructConfig) -> tuple[Prior | None, str]:
+    weight = config.prior_weight
+    if weight is None:
+        weight = ACE0_PRIOR_WEIGHTS.get(config.prior)
+    prior = build_prior(config.prior, weight, config.laplace_mu, config.laplace_b, config.diffusion_prior)
+    return prior, PRIORS[config.prior].default_structure
+
+
+def _check(inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior | None, out: Path) -> None:
+    if out.exists():
+        raise FileExistsError(f"{out}: already exists; choose a new output folder")
+    if prior is not None and prior.needs_depth and not inputs.has_depth:
+        raise DatasetError(
+            f"--prior {config.prior} needs a depth map for every image: give --depth DIR or a scene with depth/"
+        )
+    if config.seed_without_depth not in SEED_DEPTHS:
+        raise ValueError(f"--seed-without-depth {config.seed_without_depth!r}: choose {' or '.join(SEED_DEPTHS)}")
+    for name in ("seed_candidates", "seed_iterations", "round_iterations", "final_iterations", "batch_size",
+                 "augmented_passes", "samples_per_image", "max_rounds"):
+        if getattr(config, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} {getattr(config, name)}: must be at least 1")
+
+
+class _Reconstruction:
+    """The pieces every stage uses: inputs, features, encoder, prior, solver."""
+
+    def __init__(self, inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior | None,
+                 structure: str, encoder, device: torch.device, cache: FeatureCache) -> None:
+        self.inputs, self.config, self.prior, self.structure = inputs, config, prior, structure
+        self.encoder, self.device, self.cache = encoder, device, cache
+        self.refine_focal = (not inputs.focal_known) if config.refine_focal is None else config.refine_focal
+        self.ransac = RansacConfig(max_iterations=config.registration_iterations, seed=config.seed)
+
+    def register_all(self, head: Head, focal_factor: float, desc: str, points: bool = False) -> Registration:
+        within = self.config.point_cloud_error_px if points else None
+        return register_images(self.encoder, head, list(self.inputs.frames), focal_factor, self.ransac,
+                               self.device, desc, within)
+
+    def _depth(self, images: list[int]) -> torch.Tensor | None:
+        if self.cache.depth_n2 is None or not self.inputs.has_depth:
+            return None
+        return self.cache.depth_n2[self.cache.rows_of(images), MEASURED]
+
+    def plan(self, images: list[int], state: _State, schedule, tau: float | None, pose_wait: int,
+             seed: int, desc: str) -> TrainingPlan:
+        return TrainingPlan(
+            images=images,
+            world_to_cam_m44=state.world_to_cam_n44[images],
+            intrinsics=[with_focal_factor(self.inputs.frames[i].intrinsics, state.focal_factor) for i in images],
+            schedule=schedule,
+            structure=self.structure,
+            prior=self.prior,
+            depth_m=self._depth(images),
+            tau=tau,
+            refine_poses=self.config.refine_poses,
+            refine_focal=self.refine_focal,
+            pose_wait=pose_wait,
+            batch_size=self.config.batch_size,
+            refinement_lr=self.config.refinement_lr,
+            seed=seed,
+            desc=desc,
+        )
+
+    def registered(self, state: _State) -> list[int]:
+        return [int(i) for i in np.flatnonzero(state.inliers_n > self.config.registration_confidence)]
+
+    def focal_px(self, focal_factor: float) -> float:
+        return self.inputs.frames[0].intrinsics.fx * focal_factor
+
+
+def _seed_state(run: _Reconstruction, start: float) -> _State:
+    config = run.config
+    seed = choose_seed(run.inputs, run.cache, run.encoder, config, run.ransac, run.device)
+    logger.info("seed image %s registers %.1f %% of the scoring images",
+                run.inputs.frames[seed.image].name, 100 * seed.rate)
+    if len(seed.scoring_images) == len(run.inputs):
+        registration = seed.registration
+    else:
+        registration = run.register_all(seed.head, 1.0, "register")
+    inliers = registration.inliers_n.copy()
+    inliers[seed.image] = max(int(inliers[seed.image]), config.registration_confidence + 1)
+    world_to_cam = registration.world_to_cam_n44.copy()
+    world_to_cam[seed.image] = np.eye(4)
+    registered = inliers > config.registration_confidence
+    seconds = time.perf_counter() - start
+    record = RoundRecord(0, 1, int(registered.sum()), run.focal_px(1.0), config.seed_iterations, seconds)
+    return _State(0, seed.head.state_dict(), world_to_cam, inliers, registered, 1.0,
+                  float(registered.mean()), [record], seconds, False)
+
+
+def _mapping_round(run: _Reconstruction, state: _State) -> _State:
+    config = run.config
+    number = state.round + 1
+    start = time.perf_counter()
+    images = run.registered(state)
+    head = Head(torch.zeros(3)).to(run.device)
+    head.load_state_dict(state.head)
+    schedule = WarmupCooldown(config.min_lr, config.max_lr, config.warmup_iterations, config.cooldown_iterations,
+                              config.round_iterations, config.cooldown_inlier_ratio)
+    plan = run.plan(images, state, schedule, ROUND_TAU, 0, config.seed * 1000 + 100 + number,
+                    f"round {number} ({len(images)} images)")
+    outcome = train_head(head, run.cache, plan, run.device)
+    focal_factor = state.focal_factor * outcome.focal_factor
+    registration = run.register_all(head, focal_factor, f"round {number} register")
+    registered = registration.inliers_n > config.registration_confidence
+    seconds = time.perf_counter() - start
+    record = RoundRecord(number, len(images), int(registered.sum()), run.focal_px(focal_factor),
+                         outcome.iterations, seconds)
+    logger.info("round %d: %d images mapped in %d iterations, %d of %d registered, focal %.1f px (%.0f s)",
+                number, len(images), outcome.iterations, record.registered, len(run.inputs), record.focal, seconds)
+    rate = float(registered.mean())
+    finished = rate >= STOP_RATE or rate - state.best_rate < MIN_GAIN or number >= config.max_rounds
+    return _State(number, head.state_dict(), registration.world_to_cam_n44, registration.inliers_n,
+                  state.ever_registered_n | registered, focal_factor, max(state.best_rate, rate),
+                  state.history + [record], state.seconds + seconds, finished)
+
+
+def _final_refit(run: _Reconstruction, state: _State) -> tuple[Head, float, Registration, int]:
+    config = run.config
+    images = run.registered(state)
+    centres = np.stack([np.linalg.inv(state.world_to_cam_n44[i])[:3, 3] for i in images])
+    torch.manual_seed(config.seed * 1000 + 999)
+    head = Head(torch.from_numpy(centres.mean(0)).float()).to(run.device)
+    plan = run.plan(images, state, OneCycle(config.final_max_lr, config.final_iterations), None,
+                    config.final_pose_wait, config.seed * 1000 + 999, f"final refit ({len(images)} images)")
+    outcome = train_head(head, run.cache, plan, run.device)
+    focal_factor = state.focal_factor * outcome.focal_factor
+    registration = run.register_all(head, focal_factor, "final register", points=True)
+    return head, focal_factor, registration, outcome.iterations
+
+
+def reconstruct(
+    inputs: ReconstructionInput, out: Path, config: ReconstructConfig
+) -> ReconstructionResult:
+    """Recover every image's pose and the focal length, write them and the map to `out`."""
+    out = Path(out)
+    prior, structure = _prior(config)
+    _check(inputs, config, prior, out)
+    device = resolve_device(config.device)
+    encoder, identity = load_encoder(config.encoder)
+    work = _WorkFolder(out, _fingerprint(inputs, config, identity.sha256))
+    start = time.perf_counter()
+    cache = build_feature_cache(inputs, encoder, MappingConfig(), config.augmented_passes,
+                                config.samples_per_image, device, config.seed)
+    run = _Reconstruction(inputs, config, prior, structure, encoder, device, cache)
+    state = work.load()
+    if state is None:
+        state = _seed_state(run, start)
+        work.save(state)
+    else:
+        logger.info("resuming after round %d (%d images registered)", state.round, state.history[-1].registered)
+    while not state.finished:
+        state = _mapping_round(run, state)
+        work.save(state)
+    final_start = time.perf_counter()
+    head, focal_factor, registration, iterations = _final_refit(run, state)
+    ever = state.ever_registered_n | (registration.inliers_n > config.registration_confidence)
+    final = RoundRecord(state.round + 1, len(run.registered(state)),
+                        int((registration.inliers_n > config.registration_confidence).sum()),
+                        run.focal_px(focal_factor), iterations, time.perf_counter() - final_start)
+    seconds = state.seconds + final.seconds
+    history = state.history + [final]
+    write_outputs(out, inputs, registration, ever, focal_factor, head, identity, config, history)
+    work.remove()
+    result = ReconstructionResult(out, len(inputs), final.registered, history, final.focal, seconds)
+    logger.info("%d of %d images registered; written to %s (%.0f s)", result.registered, result.images, out, seconds)
+    return result

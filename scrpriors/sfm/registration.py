@@ -1,0 +1,92 @@
+"""Registering images against the current head: RANSAC-PnP on its scene coordinates, with
+the inlier count as the confidence (as ACE0 registers)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from scrpriors.data.scene import Frame
+from scrpriors.geometry import Intrinsics, invert_pose
+from scrpriors.localize.localizer import predict_coordinates
+from scrpriors.localize.ransac import RansacConfig, estimate_pose
+
+
+@dataclass(frozen=True)
+class ImagePoints:
+    """An image's confident predictions: those that reproject within a threshold."""
+
+    pixels_k2: np.ndarray
+    """(K, 2) pixel (u, v) in the original image."""
+    coords_k3: np.ndarray
+    """(K, 3) world coordinates."""
+    colours_k3: np.ndarray
+    """(K, 3) uint8 RGB of the pixel."""
+
+
+@dataclass
+class Registration:
+    world_to_cam_n44: np.ndarray
+    """(N, 4, 4) pose of each image registered."""
+    inliers_n: np.ndarray
+    """(N,) inlier count (10 px) of each pose: its confidence."""
+    points: list[ImagePoints] = field(default_factory=list)
+    """Per image, when asked for."""
+
+
+def with_focal_factor(intrinsics: Intrinsics, factor: float) -> Intrinsics:
+    return replace(intrinsics, fx=intrinsics.fx * factor, fy=intrinsics.fy * factor)
+
+
+def _confident_points(
+    rgb_hw3: np.ndarray,
+    pixels_n2: np.ndarray,
+    coords_n3: np.ndarray,
+    resized: Intrinsics,
+    original: Intrinsics,
+    world_to_cam: np.ndarray,
+    max_error_px: float,
+) -> ImagePoints:
+    cam_n3 = coords_n3 @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    depth = cam_n3[:, 2]
+    safe = np.where(depth > 1e-6, depth, 1.0)
+    u = cam_n3[:, 0] / safe * resized.fx + resized.cx
+    v = cam_n3[:, 1] / safe * resized.fy + resized.cy
+    keep = (depth > 1e-6) & (np.hypot(u - pixels_n2[:, 0], v - pixels_n2[:, 1]) < max_error_px)
+    original_pixels = pixels_n2[keep] * (original.fx / resized.fx)
+    columns = np.clip(original_pixels[:, 0].astype(int), 0, original.width - 1)
+    rows = np.clip(original_pixels[:, 1].astype(int), 0, original.height - 1)
+    return ImagePoints(original_pixels, coords_n3[keep], rgb_hw3[rows, columns])
+
+
+def register_images(
+    encoder: nn.Module,
+    head: nn.Module,
+    frames: list[Frame],
+    focal_factor: float,
+    ransac: RansacConfig,
+    device: torch.device,
+    desc: str = "register",
+    points_within_px: float | None = None,
+) -> Registration:
+    """The pose of each frame against `head`, its focal length scaled by `focal_factor`; with
+    `points_within_px`, also each image's predictions that reproject within that many pixels."""
+    poses, inliers, points = [], [], []
+    head.eval()
+    for frame in tqdm(frames, desc=desc, unit="img", leave=False, disable=None):
+        intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
+        rgb = frame.load_rgb()
+        pixels_n2, coords_n3, resized = predict_coordinates(encoder, head, rgb, intrinsics, device)
+        estimate = estimate_pose(pixels_n2, coords_n3, resized, ransac)
+        world_to_cam = invert_pose(estimate.cam_to_world)
+        poses.append(world_to_cam)
+        inliers.append(estimate.inliers)
+        if points_within_px is not None:
+            points.append(
+                _confident_points(rgb, pixels_n2, coords_n3, resized, intrinsics, world_to_cam, points_within_px)
+            )
+    return Registration(np.array(poses).reshape(-1, 4, 4), np.array(inliers, dtype=np.int64), points)

@@ -1,0 +1,119 @@
+"""Choosing the seed: candidate images, each mapped alone at the identity pose with a depth
+target, scored by how many images register against it (ACE0's seeding).
+
+ACE0 takes its depth target from a monocular depth network downloaded at run time; here it
+comes from measured depth (RGB-D input or --seed-depth) or, without depth, from the Laplace
+depth prior: every pixel is pulled to the prior's location along its ray ('laplace'), or
+to ACE's initialisation point 10 m along it ('far').
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from scrpriors.mapping.priors import DSACRGBDPrior
+from scrpriors.nets.head import Head
+from scrpriors.sfm.config import ReconstructConfig
+from scrpriors.sfm.features import SEED, FeatureCache
+from scrpriors.sfm.inputs import ReconstructionInput
+from scrpriors.sfm.registration import Registration, register_images
+from scrpriors.sfm.schedule import WarmupCooldown
+from scrpriors.sfm.training import TrainingPlan, train_head
+
+logger = logging.getLogger(__name__)
+
+ROUND_TAU = 50.0
+"""Fixed soft clamp (pixels) of ACE0's seeding and mapping rounds."""
+
+
+@dataclass
+class Seed:
+    image: int
+    head: Head
+    registration: Registration
+    """Of the scoring images against the seed's head."""
+    scoring_images: list[int]
+    rate: float
+    """Fraction of the scoring images registered."""
+
+
+def candidate_images(count: int, candidates: int, seed: int) -> list[int]:
+    """`candidates` distinct images drawn uniformly, in draw order."""
+    rng = np.random.default_rng(seed)
+    return [int(i) for i in rng.choice(count, size=min(candidates, count), replace=False)]
+
+
+def seed_depth(cache: FeatureCache, image: int, config: ReconstructConfig) -> torch.Tensor | float | None:
+    """The depth target of a seed image's rows: measured when known, else the depth-free choice."""
+    if cache.depth_n2 is not None:
+        depth = cache.depth_n2[cache.rows_of([image]), SEED]
+        if bool((depth > 0).any()):
+            return depth
+    if config.seed_without_depth == "laplace":
+        return float(config.laplace_mu)
+    return None
+
+
+def map_seed(image: int, inputs: ReconstructionInput, cache: FeatureCache, config: ReconstructConfig,
+             device: torch.device, seed: int) -> Head:
+    torch.manual_seed(seed)
+    head = Head(torch.zeros(3)).to(device)
+    depth = seed_depth(cache, image, config)
+    plan = TrainingPlan(
+        images=[image],
+        world_to_cam_m44=np.eye(4)[None],
+        intrinsics=[inputs.frames[image].intrinsics],
+        schedule=WarmupCooldown(
+            config.min_lr,
+            config.max_lr,
+            config.warmup_iterations,
+            config.cooldown_iterations,
+            config.seed_iterations,
+            config.cooldown_inlier_ratio,
+        ),
+        structure="ace",
+        prior=None if depth is None else DSACRGBDPrior(1.0),
+        depth_m=depth,
+        tau=ROUND_TAU,
+        refine_poses=False,
+        refine_focal=False,
+        pose_wait=0,
+        batch_size=config.batch_size,
+        refinement_lr=config.refinement_lr,
+        seed=seed,
+        desc=f"seed {inputs.frames[image].name}",
+    )
+    outcome = train_head(head, cache, plan, device)
+    logger.info("seed candidate %s mapped in %d iterations (inlier ratio %.2f)", inputs.frames[image].name,
+                outcome.iterations, outcome.inlier_ratio)
+    return head
+
+
+def choose_seed(
+    inputs: ReconstructionInput,
+    cache: FeatureCache,
+    encoder: nn.Module,
+    config: ReconstructConfig,
+    ransac,
+    device: torch.device,
+) -> Seed:
+    """Map every candidate, register a shuffled subset of images against it, keep the best."""
+    rng = np.random.default_rng(config.seed + 1)
+    scoring = sorted(int(i) for i in rng.permutation(len(inputs))[: config.seed_scoring_images])
+    best: Seed | None = None
+    for number, image in enumerate(candidate_images(len(inputs), config.seed_candidates, config.seed)):
+        head = map_seed(image, inputs, cache, config, device, config.seed * 1000 + number)
+        registration = register_images(
+            encoder, head, [inputs.frames[i] for i in scoring], 1.0, ransac, device, desc=f"score seed {number}"
+        )
+        rate = float(np.mean(registration.inliers_n > config.registration_confidence))
+        logger.info("seed candidate %s registers %.1f %% of %d images", inputs.frames[image].name, 100 * rate,
+                    len(scoring))
+        if best is None or rate > best.rate:
+            best = Seed(image, head, registration, scoring, rate)
+    return best

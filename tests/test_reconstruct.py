@@ -1,0 +1,151 @@
+"""Reconstruction on a rendered room with exact poses: it registers, its poses align, its
+outputs load elsewhere, and an interrupted run resumes at the round it was in."""
+
+import json
+
+import numpy as np
+import pycolmap
+import pytest
+
+from scrpriors.cli import main
+from scrpriors.data import load_scene
+from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
+from scrpriors.eval.pose_evaluation import evaluate_poses
+from scrpriors.localize.localizer import LocalizeConfig, localize_scene
+from scrpriors.sfm import reconstruct as reconstruct_module
+from scrpriors.sfm.config import config_from_preset
+from scrpriors.sfm.inputs import prepare_input
+from scrpriors.sfm.poses_file import read_poses_file
+
+FRAMES = "range:0:30"
+SHORT = {
+    "seed_candidates": 1,
+    "seed_iterations": 1500,
+    "round_iterations": 600,
+    "warmup_iterations": 100,
+    "cooldown_iterations": 200,
+    "final_iterations": 1000,
+    "final_pose_wait": 200,
+    "batch_size": 2048,
+    "augmented_passes": 2,
+    "max_rounds": 3,
+    "registration_confidence": 300,
+}
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("room") / "scene"
+    config = SynthConfig(mapping_frames=200, query_frames=0, points=1000, layout="rectangle", gaze="inward")
+    return synthesize_scene(7, folder, config).mapping
+
+
+def _frames(room):
+    """30 consecutive frames, 1.8 m of the path: every one overlaps the seed's neighbours."""
+    return load_scene(room, frames=FRAMES)
+
+
+@pytest.fixture(scope="module")
+def reconstruction(room, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reconstruction") / "out"
+    inputs = prepare_input(_frames(room))
+    return reconstruct_module.reconstruct(inputs, out, config_from_preset("cpu", **SHORT))
+
+
+def test_short_reconstruction_registers_most_frames_within_tolerance(reconstruction, room):
+    entries = read_poses_file(reconstruction.out / "poses_final.txt")
+    assert [e.name for e in entries] == sorted(p.name for p in (room / "rgb").iterdir())[:30]
+    evaluation = evaluate_poses(entries, _frames(room), min_confidence=SHORT["registration_confidence"])
+    assert evaluation.registration_percent >= 75.0
+    assert evaluation.median_translation_m < 0.10 and evaluation.median_rotation_deg < 3.0
+    assert 0.3 < evaluation.scale < 3.0, "the depth-free seed puts the scale near metric"
+
+
+def test_outputs_load_in_colmap_nerfstudio_and_localize(reconstruction, room, tmp_path):
+    out = reconstruction.out
+    model = pycolmap.Reconstruction(str(out / "colmap"))
+    entries = {e.name: e for e in read_poses_file(out / "poses_final.txt")}
+    registered = [n for n, e in entries.items() if e.confidence > SHORT["registration_confidence"]]
+    assert model.num_images() == len(registered) and model.num_points3D() > 1000
+    transforms = json.loads((out / "transforms.json").read_text())
+    assert transforms["ply_file_path"] == "point_cloud.ply" and (out / "point_cloud.ply").stat().st_size > 10_000
+    assert len(transforms["frames"]) == len(registered)
+    summary = (out / "summary.md").read_text()
+    assert "registered" in summary and (out / "top_view.png").is_file() and (out / "rounds.png").is_file()
+    located = localize_scene(out / "map.pt", _frames(room), LocalizeConfig())
+    own = {q.name: q.cam_to_world for q in located.queries}
+    name = registered[0]
+    np.testing.assert_allclose(own[name][:3, 3], entries[name].cam_to_world[:3, 3], atol=0.05)
+    assert not out.with_name(out.name + ".work").exists()
+
+
+def test_interrupted_run_resumes_at_its_round(room, tmp_path, monkeypatch):
+    config = config_from_preset("cpu", **{**SHORT, "seed_iterations": 60, "round_iterations": 60,
+                                          "warmup_iterations": 10, "cooldown_iterations": 20,
+                                          "final_iterations": 60, "final_pose_wait": 10,
+                                          "registration_confidence": 0, "max_rounds": 2})
+    inputs = prepare_input(_frames(room))
+    real_round = reconstruct_module._mapping_round
+    calls = []
+
+    def interrupted(run, state):
+        calls.append(state.round)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_round(run, state)
+
+    monkeypatch.setattr(reconstruct_module, "_mapping_round", interrupted)
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct_module.reconstruct(inputs, out, config)
+    assert not out.exists() and (tmp_path / "out.work" / "state.pt").is_file()
+
+    def no_seed(*args):
+        raise AssertionError("a resumed run must not seed again")
+
+    monkeypatch.setattr(reconstruct_module, "choose_seed", no_seed)
+    monkeypatch.setattr(reconstruct_module, "_mapping_round", real_round)
+    result = reconstruct_module.reconstruct(inputs, out, config)
+    assert [r.round for r in result.rounds] == [0, 1, 2, 3]
+    assert len(read_poses_file(out / "poses_final.txt")) == len(inputs)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["reconstruct", "{empty}", "{tmp}/out"], "not a readable scene folder"),
+        (["reconstruct", "{single}", "{tmp}/out"], "at least two"),
+        (["reconstruct", "{room}", "{tmp}/out", "--focal", "-3"], "--focal -3.0: must be a positive"),
+        (["reconstruct", "{room}", "{tmp}/out", "--depth", "{empty}"], "no depth map for frame-000000.png"),
+        (["reconstruct", "{room}", "{tmp}/out", "--prior", "rgbd-laplace", "--layout", "images"], "needs a depth"),
+        (["reconstruct", "{mixed}", "{tmp}/out"], "resize the images to one size"),
+        (["reconstruct", "{broken}", "{tmp}/out"], "not a readable image"),
+        (["evaluate-poses", "{tmp}/none.txt", "{room}"], "none.txt: pose file not found"),
+    ],
+)
+def test_bad_input_is_refused_before_any_work(args, message, room, tmp_path, capsys):
+    import shutil
+
+    import cv2
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    single = tmp_path / "single"
+    single.mkdir()
+    shutil.copy(room / "rgb" / "frame-000000.png", single)
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    shutil.copy(room / "rgb" / "frame-000000.png", mixed / "a.png")
+    cv2.imwrite(str(mixed / "b.png"), np.zeros((100, 120, 3), np.uint8))
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    shutil.copy(room / "rgb" / "frame-000000.png", broken / "a.png")
+    (broken / "b.png").write_bytes((room / "rgb" / "frame-000001.png").read_bytes()[:100])
+    filled = [
+        a.format(tmp=tmp_path, empty=empty, single=single, room=room / "rgb" if "images" in args else room,
+                 mixed=mixed, broken=broken)
+        for a in args
+    ]
+    assert main(filled) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "out.work").exists()
