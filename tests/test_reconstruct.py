@@ -1,5 +1,6 @@
-"""Reconstruction on a rendered room with exact poses: it registers, its poses align, its
-outputs load elsewhere, and an interrupted run resumes at the round it was in."""
+"""Reconstruction: on real frames it registers and its poses align with ground truth, its
+outputs load elsewhere; on a rendered room an interrupted run resumes at the round it was
+in, and bad input is refused before any work."""
 
 import json
 
@@ -46,22 +47,27 @@ def _frames(room):
 
 
 @pytest.fixture(scope="module")
-def reconstruction(room, tmp_path_factory):
+def kitchen(data_dir):
+    """24 images, every 5th of RedKitchen's first 120 frames (4 s of a hand-held walk)."""
+    return load_scene(data_dir / "7scenes-redkitchen", frames="every:5").subset(list(range(24)))
+
+
+@pytest.fixture(scope="module")
+def reconstruction(kitchen, tmp_path_factory):
     out = tmp_path_factory.mktemp("reconstruction") / "out"
-    inputs = prepare_input(_frames(room))
-    return reconstruct_module.reconstruct(inputs, out, config_from_preset("cpu", **SHORT))
+    return reconstruct_module.reconstruct(prepare_input(kitchen), out, config_from_preset("cpu", **SHORT))
 
 
-def test_short_reconstruction_registers_most_frames_within_tolerance(reconstruction, room):
+def test_short_reconstruction_registers_most_frames_within_tolerance(reconstruction, kitchen):
     entries = read_poses_file(reconstruction.out / "poses_final.txt")
-    assert [e.name for e in entries] == sorted(p.name for p in (room / "rgb").iterdir())[:30]
-    evaluation = evaluate_poses(entries, _frames(room), min_confidence=SHORT["registration_confidence"])
+    assert [e.name for e in entries] == [f.name for f in kitchen.frames]
+    evaluation = evaluate_poses(entries, kitchen, min_confidence=SHORT["registration_confidence"])
     assert evaluation.registration_percent >= 75.0
-    assert evaluation.median_translation_m < 0.10 and evaluation.median_rotation_deg < 3.0
-    assert 0.3 < evaluation.scale < 3.0, "the depth-free seed puts the scale near metric"
+    assert evaluation.median_translation_m < 0.10 and evaluation.rpe_rotation_rmse_deg < 2.0
+    assert 0.5 < evaluation.scale < 2.0, "the depth-free seed puts the scale near metric"
 
 
-def test_outputs_load_in_colmap_nerfstudio_and_localize(reconstruction, room, tmp_path):
+def test_outputs_load_in_colmap_nerfstudio_and_localize(reconstruction, kitchen):
     out = reconstruction.out
     model = pycolmap.Reconstruction(str(out / "colmap"))
     entries = {e.name: e for e in read_poses_file(out / "poses_final.txt")}
@@ -72,9 +78,9 @@ def test_outputs_load_in_colmap_nerfstudio_and_localize(reconstruction, room, tm
     assert len(transforms["frames"]) == len(registered)
     summary = (out / "summary.md").read_text()
     assert "registered" in summary and (out / "top_view.png").is_file() and (out / "rounds.png").is_file()
-    located = localize_scene(out / "map.pt", _frames(room), LocalizeConfig())
+    located = localize_scene(out / "map.pt", kitchen.subset(list(range(4))), LocalizeConfig())
     own = {q.name: q.cam_to_world for q in located.queries}
-    name = registered[0]
+    name = next(f.name for f in kitchen.frames[:4] if f.name in registered)
     np.testing.assert_allclose(own[name][:3, 3], entries[name].cam_to_world[:3, 3], atol=0.05)
     assert not out.with_name(out.name + ".work").exists()
 
@@ -84,6 +90,8 @@ def test_interrupted_run_resumes_at_its_round(room, tmp_path, monkeypatch):
                                           "warmup_iterations": 10, "cooldown_iterations": 20,
                                           "final_iterations": 60, "final_pose_wait": 10,
                                           "registration_confidence": 0, "max_rounds": 2})
+    monkeypatch.setattr(reconstruct_module, "STOP_RATE", 2.0)  # rounds stop at max_rounds only
+    monkeypatch.setattr(reconstruct_module, "MIN_GAIN", -1.0)
     inputs = prepare_input(_frames(room))
     real_round = reconstruct_module._mapping_round
     calls = []
@@ -117,7 +125,7 @@ def test_interrupted_run_resumes_at_its_round(room, tmp_path, monkeypatch):
         (["reconstruct", "{single}", "{tmp}/out"], "at least two"),
         (["reconstruct", "{room}", "{tmp}/out", "--focal", "-3"], "--focal -3.0: must be a positive"),
         (["reconstruct", "{room}", "{tmp}/out", "--depth", "{empty}"], "no depth map for frame-000000.png"),
-        (["reconstruct", "{room}", "{tmp}/out", "--prior", "rgbd-laplace", "--layout", "images"], "needs a depth"),
+        (["reconstruct", "{room}", "{tmp}/out", "--prior", "rgbd-laplace", "--layout", "images"], "has no depth map"),
         (["reconstruct", "{mixed}", "{tmp}/out"], "resize the images to one size"),
         (["reconstruct", "{broken}", "{tmp}/out"], "not a readable image"),
         (["evaluate-poses", "{tmp}/none.txt", "{room}"], "none.txt: pose file not found"),
@@ -149,3 +157,32 @@ def test_bad_input_is_refused_before_any_work(args, message, room, tmp_path, cap
     assert main(filled) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists() and not (tmp_path / "out.work").exists()
+
+
+TINY_OPTIONS = [
+    "--seed-candidates", "1", "--seed-iterations", "20", "--round-iterations", "20", "--warmup-iterations", "5",
+    "--cooldown-iterations", "5", "--final-iterations", "20", "--final-pose-wait", "5", "--batch-size", "256",
+    "--augmented-passes", "1",
+]
+
+
+def test_nothing_registered_beyond_the_seed_still_writes_every_pose(room, tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["reconstruct", str(room), str(out), "--frames", "range:0:4", "--prior", "laplace-nll",
+            "--registration-confidence", "1000000", *TINY_OPTIONS]
+    assert main(args) == 0
+    assert "nothing registered beyond the seed" in capsys.readouterr().out
+    entries = read_poses_file(out / "poses_final.txt")
+    assert len(entries) == 4 and sorted(e.confidence for e in entries)[:3] == [0, 0, 0]
+    assert "Nothing registered beyond the seed image" in (out / "summary.md").read_text()
+
+
+def test_evaluate_poses_prints_a_table_and_writes_json(reconstruction, data_dir, tmp_path, capsys):
+    report = tmp_path / "evaluation.json"
+    args = ["evaluate-poses", str(reconstruction.out / "poses_final.txt"), str(data_dir / "7scenes-redkitchen"),
+            "--frames", "range:0:120",
+            "--min-confidence", str(SHORT["registration_confidence"]), "--json", str(report)]
+    assert main(args) == 0
+    assert "ATE cm" in capsys.readouterr().out
+    figures = json.loads(report.read_text())
+    assert figures["images"] == 24 and figures["registered"] >= 18

@@ -263,7 +263,9 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
     logger.info("round %d: %d images mapped in %d iterations, %d of %d registered, focal %.1f px (%.0f s)",
                 number, len(images), outcome.iterations, record.registered, len(run.inputs), record.focal, seconds)
     rate = float(registered.mean())
-    finished = rate >= STOP_RATE or rate - state.best_rate < MIN_GAIN or number >= config.max_rounds
+    finished = (
+        rate >= STOP_RATE or rate - state.best_rate < MIN_GAIN or number >= config.max_rounds or not registered.any()
+    )
     return _State(number, head.state_dict(), registration.world_to_cam_n44, registration.inliers_n,
                   state.ever_registered_n | registered, focal_factor, max(state.best_rate, rate),
                   state.history + [record], state.seconds + seconds, finished)
@@ -307,7 +309,14 @@ def reconstruct(
         state = _mapping_round(run, state)
         work.save(state)
     final_start = time.perf_counter()
-    head, focal_factor, registration, iterations = _final_refit(run, state)
+    if run.registered(state):
+        head, focal_factor, registration, iterations = _final_refit(run, state)
+    else:
+        logger.warning("no image registered beyond the seed; writing the last round's map and poses")
+        head = Head(torch.zeros(3)).to(device)
+        head.load_state_dict(state.head)
+        focal_factor, iterations = state.focal_factor, 0
+        registration = run.register_all(head, focal_factor, "final register", points=True)
     ever = state.ever_registered_n | (registration.inliers_n > config.registration_confidence)
     final = RoundRecord(state.round + 1, len(run.registered(state)),
                         int((registration.inliers_n > config.registration_confidence).sum()),
