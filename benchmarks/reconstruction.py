@@ -5,8 +5,9 @@
 
 Every EVERY-th of RedKitchen's 1000 frames is reconstructed without its poses (ground truth
 only scores). Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor
-depth), or 'none-focal' (no prior, the focal length refined from 0.7 x the diagonal instead of
-the calibrated 525 px). --colmap adds pycolmap (SIFT, sequential matching, incremental mapping,
+depth), 'none-focal' (no prior, the focal length refined from 0.7 x the diagonal instead of
+the calibrated 525 px) or 'none-far' (no prior, the seed fitted towards ACE's 10 m
+initialisation instead of the Laplace prior's location). --colmap adds pycolmap (SIFT, sequential matching, incremental mapping,
 f fixed at 525) on the same images. Registration counts images with more than 1000 inliers
 (the paper's criterion; COLMAP: images in its largest model). Rows accumulate in
 OUT/results.json (re-running a (frames, variant, preset, seed) replaces its row).
@@ -113,7 +114,8 @@ def _table(rows: list[dict]) -> str:
     for r in sorted(rows, key=_key):
         lines.append(
             f"| {r['frames']} | {r['variant']} | {r['preset']} | {r['seed']} | {r['registered_percent']:.1f} "
-            f"| {r['ate_cm']:.1f} | {r['rpe_cm']:.1f} / {r['rpe_deg']:.2f} | {r['median_cm']:.1f} / {r['median_deg']:.2f} "
+            f"| {r['ate_cm']:.1f} | {r['rpe_cm']:.1f} / {r['rpe_deg']:.2f} "
+            f"| {r['median_cm']:.1f} / {r['median_deg']:.2f} "
             f"| {r['within_5cm5deg']:.1f} | {r['within_10cm10deg']:.1f} | {r['scale']:.3f} | {r['focal_px']:.1f} "
             f"| {r['rounds']} | {r['minutes']:.1f} |"
         )

@@ -14,7 +14,7 @@ def setting(default: Any, doc: str) -> Any:
     return dataclasses.field(default=default, metadata={"help": doc})
 
 
-def config_with_preset(config_type: type[Config], presets: dict[str, dict], preset: str, **overrides) -> Config:
+def config_with_preset(config_type: type[Config], presets: dict[str, dict], preset: str, /, **overrides) -> Config:
     """`config_type`'s defaults, the preset's overrides on top, then `overrides` (None values
     are ignored, as are repeats of the preset's name); the result records `preset`."""
     if preset not in presets:

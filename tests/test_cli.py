@@ -60,3 +60,16 @@ def test_errors_name_the_problem(args, message, tmp_path, data_dir, capsys):
     filled = [a.format(tmp=tmp_path, stairs=stairs) for a in args]
     assert main(filled) == 2
     assert message in capsys.readouterr().err
+
+
+def test_preset_option_reaches_the_config_once(data_dir, tmp_path):
+    """`--preset` is also a MappingConfig field; it used to reach the preset helper twice."""
+    stairs = data_dir / "7scenes-stairs-mini" / "stairs"
+    split = tmp_path / "train"
+    assert main(["convert", str(stairs), str(split), "--split", "train"]) == 0
+    args = ["map", str(split), str(tmp_path / "m.pt"), "--preset", "cpu", "--buffer-size", "2048",
+            "--batch-size", "256", "--iterations", "3"]
+    assert main(args) == 0
+    from scrpriors.mapfile import load_map
+
+    assert load_map(tmp_path / "m.pt").config["preset"] == "cpu"

@@ -84,7 +84,8 @@ def test_pose_and_focal_refinement_shrink_a_perturbation():
     torch.manual_seed(0)
     points_p3 = np.stack([rng.uniform(-2, 2, 600), rng.uniform(-2, 2, 600), rng.uniform(0, 2, 600)], 1)
     points_p3[:, 1] += 3.0
-    cam_to_world = [look_at_pose(np.array([x, 0.0, 1.0]), np.pi / 2 + 0.1 * x, -0.1, 0.0) for x in (-0.6, -0.3, 0, 0.3, 0.6)]
+    xs = (-0.6, -0.3, 0, 0.3, 0.6)
+    cam_to_world = [look_at_pose(np.array([x, 0.0, 1.0]), np.pi / 2 + 0.1 * x, -0.1, 0.0) for x in xs]
     cache = _cache(cam_to_world, points_p3, rng.normal(size=(600, 512)))
     true_world_to_cam = np.stack([invert_pose(p) for p in cam_to_world])
     head = Head(torch.tensor([0.0, 3.0, 1.0]))

@@ -119,7 +119,8 @@ def evaluate_poses(
     rotation_deg, translation_m = errors[:, 0], errors[:, 1]
     rpe_t, rpe_r = relative_pose_errors(aligned, true_poses)
     within = {
-        _label(metres, degrees): 100.0 * float(np.sum((translation_m < metres) & (rotation_deg < degrees))) / len(entries)
+        _label(metres, degrees): 100.0 * float(np.sum((translation_m < metres) & (rotation_deg < degrees)))
+        / len(entries)
         for metres, degrees in THRESHOLDS
     }
     focal_error = float("nan")

@@ -48,7 +48,8 @@ def write_colmap_text(folder: Path, images: list[ColmapImage]) -> Path:
         key = _camera_key(k)
         if key not in cameras:
             cameras[key] = len(cameras) + 1
-            camera_lines.append(f"{cameras[key]} PINHOLE {k.width} {k.height} {k.fx:.6f} {k.fy:.6f} {k.cx:.6f} {k.cy:.6f}")
+            params = f"{k.fx:.6f} {k.fy:.6f} {k.cx:.6f} {k.cy:.6f}"
+            camera_lines.append(f"{cameras[key]} PINHOLE {k.width} {k.height} {params}")
         world_to_cam = invert_pose(image.cam_to_world)
         qw, qx, qy, qz = rotation_to_quaternion(world_to_cam[:3, :3])
         tx, ty, tz = world_to_cam[:3, 3]

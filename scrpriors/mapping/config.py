@@ -54,6 +54,6 @@ def default_preset(cuda_available: bool) -> str:
     return "paper" if cuda_available else "cpu"
 
 
-def config_from_preset(preset: str, **overrides) -> MappingConfig:
+def config_from_preset(preset: str, /, **overrides) -> MappingConfig:
     """The preset's settings with `overrides` (None values are ignored) on top."""
     return config_with_preset(MappingConfig, PRESETS, preset, **overrides)

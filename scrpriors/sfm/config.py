@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from scrpriors.nets.encoder import SHIPPED
 from scrpriors.settings import config_with_preset, setting
 
-SEED_DEPTHS = ("laplace", "far")
+SEEDS_WITHOUT_DEPTH = ("laplace", "far")
 """Depth-free seeding: 'laplace' pulls the seed image's coordinates to the Laplace depth
 prior's location along each ray; 'far' to ACE's initialisation point 10 m along it."""
 
@@ -29,7 +29,9 @@ class ReconstructConfig:
                                   "calibration, else 0.7 x the image diagonal")
     refine_focal: bool | None = setting(None, "refine the focal length while mapping; default: only when not given")
     refine_poses: bool = setting(True, "refine the poses of the mapped images while mapping (ACE0's MLP)")
-    seed_without_depth: str = setting("laplace", "depth-free seeding: 'laplace' (target at the prior's location) or 'far'")
+    seed_without_depth: str = setting(
+        "laplace", "seeding without depth: 'laplace' (target at the prior's location) or 'far' (ACE's 10 m)"
+    )
     seed_candidates: int = setting(5, "candidate seed images, each mapped alone and scored")
     seed_scoring_images: int = setting(1000, "images registered to score a seed candidate")
     seed_iterations: int = setting(10_000, "most iterations to map a seed image")
@@ -74,5 +76,5 @@ PRESETS: dict[str, dict] = {
 under 30 minutes on 2 cores."""
 
 
-def config_from_preset(preset: str, **overrides) -> ReconstructConfig:
+def config_from_preset(preset: str, /, **overrides) -> ReconstructConfig:
     return config_with_preset(ReconstructConfig, PRESETS, preset, **overrides)

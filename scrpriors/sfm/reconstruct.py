@@ -27,7 +27,7 @@ from scrpriors.mapping.priors import PRIORS, Prior, build_prior
 from scrpriors.nets.encoder import load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.runtime import resolve_device
-from scrpriors.sfm.config import ACE0_PRIOR_WEIGHTS, SEED_DEPTHS, ReconstructConfig
+from scrpriors.sfm.config import ACE0_PRIOR_WEIGHTS, SEEDS_WITHOUT_DEPTH, ReconstructConfig
 from scrpriors.sfm.features import MEASURED, FeatureCache, build_feature_cache
 from scrpriors.sfm.inputs import ReconstructionInput
 from scrpriors.sfm.outputs import write_outputs
@@ -167,8 +167,9 @@ def _check(inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior 
         raise DatasetError(
             f"--prior {config.prior} needs a depth map for every image: give --depth DIR or a scene with depth/"
         )
-    if config.seed_without_depth not in SEED_DEPTHS:
-        raise ValueError(f"--seed-without-depth {config.seed_without_depth!r}: choose {' or '.join(SEED_DEPTHS)}")
+    if config.seed_without_depth not in SEEDS_WITHOUT_DEPTH:
+        choices = " or ".join(SEEDS_WITHOUT_DEPTH)
+        raise ValueError(f"--seed-without-depth {config.seed_without_depth!r}: choose {choices}")
     for name in ("seed_candidates", "seed_iterations", "round_iterations", "final_iterations", "batch_size",
                  "augmented_passes", "samples_per_image", "max_rounds"):
         if getattr(config, name) < 1:

@@ -14,10 +14,10 @@ from scrpriors.atomic import atomic_folder
 from scrpriors.data.ace_format import make_split_folders, write_frame_geometry
 from scrpriors.data.images import write_depth_mm
 from scrpriors.data.synthetic.pointcloud import sample_point_cloud
-from scrpriors.export.ply import write_ply
 from scrpriors.data.synthetic.renderer import Renderer
 from scrpriors.data.synthetic.rooms import generate_room
 from scrpriors.data.synthetic.trajectory import camera_path
+from scrpriors.export.ply import write_ply
 from scrpriors.geometry import Intrinsics
 from scrpriors.settings import setting
 
