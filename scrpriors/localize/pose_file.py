@@ -14,13 +14,15 @@ def pose_line(
     name: str, cam_to_world: np.ndarray, rotation_error_deg: float, translation_error_m: float, inliers: int
 ) -> str:
     """`name qw qx qy qz tx ty tz r_err t_err inliers`, pose world-to-camera; errors may be nan."""
+    return f"{name} {world_to_cam_fields(cam_to_world)} {rotation_error_deg:.4f} {translation_error_m:.6f} {inliers}"
+
+
+def world_to_cam_fields(cam_to_world: np.ndarray) -> str:
+    """`qw qx qy qz tx ty tz` of the world-to-camera pose, as ACE and ACE0 write them."""
     world_to_cam = invert_pose(cam_to_world)
     qw, qx, qy, qz = rotation_to_quaternion(world_to_cam[:3, :3])
     tx, ty, tz = world_to_cam[:3, 3]
-    return (
-        f"{name} {qw:.8f} {qx:.8f} {qy:.8f} {qz:.8f} {tx:.6f} {ty:.6f} {tz:.6f} "
-        f"{rotation_error_deg:.4f} {translation_error_m:.6f} {inliers}"
-    )
+    return f"{qw:.8f} {qx:.8f} {qy:.8f} {qz:.8f} {tx:.6f} {ty:.6f} {tz:.6f}"
 
 
 def write_pose_file(path: Path, lines: list[str]) -> Path:

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from scrpriors.atomic import write_text_atomically
-from scrpriors.geometry import invert_pose, quaternion_to_rotation, rotation_to_quaternion
+from scrpriors.geometry import invert_pose, quaternion_to_rotation
+from scrpriors.localize.pose_file import world_to_cam_fields
 
 
 @dataclass(frozen=True)
@@ -23,13 +24,7 @@ class PoseEntry:
 
 
 def pose_entry_line(entry: PoseEntry) -> str:
-    world_to_cam = invert_pose(entry.cam_to_world)
-    qw, qx, qy, qz = rotation_to_quaternion(world_to_cam[:3, :3])
-    tx, ty, tz = world_to_cam[:3, 3]
-    return (
-        f"{entry.name} {qw:.8f} {qx:.8f} {qy:.8f} {qz:.8f} {tx:.6f} {ty:.6f} {tz:.6f} "
-        f"{entry.focal:.4f} {entry.confidence}"
-    )
+    return f"{entry.name} {world_to_cam_fields(entry.cam_to_world)} {entry.focal:.4f} {entry.confidence}"
 
 
 def write_poses_file(path: Path, entries: list[PoseEntry]) -> Path:
