@@ -1,16 +1,21 @@
 """Reconstruction from unposed images (ACE0) on RedKitchen, against ground truth, beside COLMAP.
 
     python benchmarks/reconstruction.py [--every 5] [--variants none laplace-nll ...] [--colmap]
-        [--preset cpu] [--seed S] [--out runs/reconstruction]
+        [--synth textureless] [--preset cpu] [--seed S] [--out runs/reconstruction]
 
 Every EVERY-th of RedKitchen's 1000 frames is reconstructed without its poses (ground truth
-only scores). Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor
-depth), 'none-focal' (no prior, the focal length refined from 0.7 x the diagonal instead of
-the calibrated 525 px) or 'none-far' (no prior, the seed fitted towards ACE's 10 m
-initialisation instead of the Laplace prior's location). --colmap adds pycolmap (SIFT, sequential matching, incremental mapping,
-f fixed at 525) on the same images. Registration counts images with more than 1000 inliers
-(the paper's criterion; COLMAP: images in its largest model). Rows accumulate in
-OUT/results.json (re-running a (frames, variant, preset, seed) replaces its row).
+only scores). --synth VARIANT reconstructs instead a procedural room of that variant
+('textureless': flat walls, where SIFT finds little), rendered once into OUT/ at 640x480
+with exact poses and depth (SYNTH_FRAMES frames of one loop round the room).
+
+Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor depth),
+'none-focal' (no prior, the focal length refined from 0.7 x the diagonal instead of the
+calibrated one) or 'none-far' (no prior, the seed fitted towards ACE's 10 m
+initialisation instead of the Laplace prior's location). --colmap adds pycolmap (SIFT,
+sequential matching, incremental mapping, focal fixed at the calibrated one) on the same
+images. Registration counts images with more than 1000 inliers (the paper's criterion;
+COLMAP: images in its largest model). Rows accumulate in OUT/results.json (re-running a
+(scene, frames, variant, preset, seed) replaces its row).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import numpy as np
 from scrpriors.atomic import write_text_atomically
 from scrpriors.data import load_scene
 from scrpriors.data.scene import Scene
+from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.eval.pose_evaluation import PAPER_MIN_CONFIDENCE, evaluate_poses
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.sfm.config import config_from_preset
@@ -38,10 +44,30 @@ from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 VARIANTS = tuple(PRIORS) + ("none-focal", "none-far")
+SYNTH_ROOM_SEED = 3
+SYNTH_FRAMES = 100
 
 
 def _key(row: dict) -> tuple:
-    return row["frames"], row["variant"], row["preset"], row["seed"]
+    return row.get("scene", "redkitchen"), row["frames"], row["variant"], row["preset"], row["seed"]
+
+
+def synth_scene(variant: str, out: Path) -> tuple[str, Scene]:
+    """The rendered room of `variant`, rendered on first use."""
+    name = f"synth-{variant}-{SYNTH_ROOM_SEED}"
+    folder = out / name
+    if not folder.is_dir():
+        config = SynthConfig(
+            width=640,
+            height=480,
+            mapping_frames=SYNTH_FRAMES,
+            query_frames=0,
+            points=1000,
+            layout="rectangle",
+            variant=variant,
+        )
+        synthesize_scene(SYNTH_ROOM_SEED, folder, config)
+    return name, load_scene(folder / "train")
 
 
 def _row(evaluation, minutes: float) -> dict:
@@ -88,8 +114,9 @@ def run_colmap(scene: Scene, out: Path) -> dict:
     start = time.perf_counter()
     database = out / "database.db"
     reader = pycolmap.ImageReaderOptions(camera_model="SIMPLE_PINHOLE", camera_params=f"{k.fx},{k.cx},{k.cy}")
-    pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-                              device=pycolmap.Device.cpu)
+    pycolmap.extract_features(
+        database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader, device=pycolmap.Device.cpu
+    )
     pycolmap.match_sequential(database, device=pycolmap.Device.cpu)
     options = pycolmap.IncrementalPipelineOptions(ba_refine_focal_length=False, ba_refine_principal_point=False)
     models = pycolmap.incremental_mapping(database, images, out / "sparse", options)
@@ -107,13 +134,14 @@ def run_colmap(scene: Scene, out: Path) -> dict:
 
 def _table(rows: list[dict]) -> str:
     lines = [
-        "| images | variant | preset | seed | registered % | ATE cm | RPE cm / deg | median cm / deg "
+        "| scene | images | variant | preset | seed | registered % | ATE cm | RPE cm / deg | median cm / deg "
         "| 5cm/5deg % | 10cm/10deg % | scale | focal px | rounds | minutes |",
-        "|---" * 14 + "|",
+        "|---" * 15 + "|",
     ]
     for r in sorted(rows, key=_key):
         lines.append(
-            f"| {r['frames']} | {r['variant']} | {r['preset']} | {r['seed']} | {r['registered_percent']:.1f} "
+            f"| {r.get('scene', 'redkitchen')} | {r['frames']} | {r['variant']} | {r['preset']} | {r['seed']} "
+            f"| {r['registered_percent']:.1f} "
             f"| {r['ate_cm']:.1f} | {r['rpe_cm']:.1f} / {r['rpe_deg']:.2f} "
             f"| {r['median_cm']:.1f} / {r['median_deg']:.2f} "
             f"| {r['within_5cm5deg']:.1f} | {r['within_10cm10deg']:.1f} | {r['scale']:.3f} | {r['focal_px']:.1f} "
@@ -127,21 +155,37 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=5, help="reconstruct every K-th frame (default: 5)")
     parser.add_argument("--variants", nargs="*", default=["none"], choices=VARIANTS)
     parser.add_argument("--colmap", action="store_true", help="also run COLMAP (pycolmap) on the same images")
+    parser.add_argument(
+        "--synth",
+        choices=("textureless", "repeated", "textured"),
+        help="reconstruct a rendered procedural room of this variant instead of RedKitchen",
+    )
     parser.add_argument("--preset", default="cpu", choices=("cpu", "paper"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/reconstruction"))
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    scene = load_scene(DATA, frames=f"every:{args.every}")
+    if args.synth:
+        scene_name, scene = synth_scene(args.synth, args.out)
+    else:
+        scene_name, scene = "redkitchen", load_scene(DATA, frames=f"every:{args.every}")
+    prefix = f"{len(scene)}" if scene_name == "redkitchen" else f"{scene_name}-{len(scene)}"
     results_path = args.out / "results.json"
     rows = json.loads(results_path.read_text()) if results_path.is_file() else []
-    runs = [(v, lambda v=v: run_variant(scene, v, args.preset, args.seed, args.out / f"{len(scene)}-{v}-{args.seed}"))
-            for v in args.variants]
+    runs = [
+        (v, lambda v=v: run_variant(scene, v, args.preset, args.seed, args.out / f"{prefix}-{v}-{args.seed}"))
+        for v in args.variants
+    ]
     if args.colmap:
-        runs.append(("colmap", lambda: run_colmap(scene, args.out / f"{len(scene)}-colmap")))
+        runs.append(("colmap", lambda: run_colmap(scene, args.out / f"{prefix}-colmap")))
     for variant, run in runs:
-        row = {"frames": len(scene), "variant": variant, "preset": args.preset if variant != "colmap" else "-",
-               "seed": args.seed if variant != "colmap" else 0} | run()
+        row = {
+            "scene": scene_name,
+            "frames": len(scene),
+            "variant": variant,
+            "preset": args.preset if variant != "colmap" else "-",
+            "seed": args.seed if variant != "colmap" else 0,
+        } | run()
         rows = [r for r in rows if _key(r) != _key(row)] + [row]
         write_text_atomically(results_path, json.dumps(rows, indent=1) + "\n")
         print(_table([row]))

@@ -6,7 +6,10 @@ folder format (depth registered to RGB), as a user would prepare them. Rows of e
 runs (other priors or encoders) are kept in OUT/results.json and printed with the new ones.
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
-        [--encoder random:0 | dense-sift | FILE] [--iterations N]
+        [--encoder random:0 | dense-sift | FILE] [--iterations N] [--fixed-beta1]
+
+--fixed-beta1 keeps AdamW's beta1 at 0.9 (ACE) instead of cycling it with the one-cycle
+learning rate (PyTorch's default, the package default until measured otherwise).
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ def main() -> None:
     parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
     parser.add_argument("--solvers", nargs="+", default=["poselib"], choices=["poselib", "dsac"])
+    parser.add_argument("--fixed-beta1", action="store_true", help="do not cycle AdamW's beta1 (ACE's choice)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     mapping_folder, query_folder = prepare(args.out)
@@ -64,9 +68,11 @@ def main() -> None:
     rows = []
     for prior in args.priors:
         overrides = {"prior": prior, "encoder": args.encoder, "iterations": args.iterations}
-        config = config_from_preset(args.preset, **overrides)
+        config = config_from_preset(args.preset, **overrides, cycle_beta1=not args.fixed_beta1)
         encoder_stem = Path(config.encoder).stem.replace(":", "")
-        map_path = args.out / f"{prior}.{encoder_stem}.{config.iterations}.map.pt"
+        beta1 = "cycled" if config.cycle_beta1 else "fixed"
+        suffix = "" if config.cycle_beta1 else ".fixed-beta1"
+        map_path = args.out / f"{prior}.{encoder_stem}.{config.iterations}{suffix}.map.pt"
         start = time.perf_counter()
         result = map_scene(mapping_scene, map_path, config)
         map_seconds = time.perf_counter() - start
@@ -87,24 +93,28 @@ def main() -> None:
                     "median_deg": summary.median_rotation_deg,
                     "reloc_ms": located.ms_per_frame,
                     "encoder": result.encoder,
+                    "beta1": beta1,
                 }
             )
             print(json.dumps(rows[-1]), flush=True)
-    measured = {(r["prior"], r["solver"], r["encoder"]) for r in rows}
-    rows = [r for r in earlier if (r["prior"], r["solver"], r["encoder"]) not in measured] + rows
-    rows.sort(key=lambda r: (r["encoder"], PRIORS.index(r["prior"]), r["solver"]))
+    def key(row: dict) -> tuple:
+        return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled")
+
+    measured = {key(r) for r in rows}
+    rows = [r for r in earlier if key(r) not in measured] + rows
+    rows.sort(key=lambda r: (r["encoder"], PRIORS.index(r["prior"]), r["solver"], r.get("beta1", "cycled")))
     print(
         f"\nRedKitchen b100, preset {args.preset}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} threads, {date.today()}\n"
     )
     header = ["prior", "solver", "mapping min", "iterations", "5cm/5deg %", "10cm/5deg %", "median cm / deg"]
-    header += ["reloc ms/frame", "encoder"]
+    header += ["reloc ms/frame", "encoder", "beta1"]
     print("| " + " | ".join(header) + " |")
     print("|---" * len(header) + "|")
     for r in rows:
         cells = [r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"]), f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}", f"{r['median_cm']:.1f} / {r['median_deg']:.2f}", f"{r['reloc_ms']:.0f}"]
-        cells += [r["encoder"]]
+        cells += [r["encoder"], r.get("beta1", "cycled")]
         print("| " + " | ".join(cells) + " |")
     write_text_atomically(results_path, json.dumps(rows, indent=2))
 

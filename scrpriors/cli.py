@@ -7,6 +7,7 @@ import logging
 import sys
 import time
 from dataclasses import replace
+from importlib.metadata import version
 from pathlib import Path
 
 from scrpriors.cli_config import add_config_options, config_overrides
@@ -18,6 +19,7 @@ from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
+from scrpriors.output_paths import check_output_file
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.priors.diffusion_training import DiffusionTrainConfig
 from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
@@ -45,6 +47,20 @@ def _add_device_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="cpu, cuda or auto (default: auto)")
 
 
+def _add_preset_and_config(
+    parser: argparse.ArgumentParser, config_type: type, presets: dict[str, dict], presets_help: str
+) -> None:
+    """--preset and one option per field of `config_type`, each showing its paper and cpu defaults."""
+    parser.add_argument(
+        "--preset",
+        choices=sorted(presets),
+        default=None,
+        help=f"{presets_help} (default: paper with CUDA, else cpu)",
+    )
+    notes = {name: f"paper: {getattr(config_type(), name)}, cpu: {value}" for name, value in presets["cpu"].items()}
+    add_config_options(parser, config_type, skip=("preset",), defaults_note=notes)
+
+
 def _scene(args: argparse.Namespace, folder: Path) -> Scene:
     return load_scene(folder, split=args.split, frames=args.frames, layout=args.layout)
 
@@ -56,6 +72,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "from posed images, then relocalize query images against the map.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version('scrpriors')}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     _add_map(commands)
@@ -87,16 +104,8 @@ def _add_map(commands: argparse._SubParsersAction) -> None:
     )
     mapping.add_argument("scene", type=Path, metavar="SCENE", help=SCENE_HELP)
     mapping.add_argument("map", type=Path, metavar="MAP", help="map file to write")
-    mapping.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        default=None,
-        help="cpu: short schedule for a laptop CPU; paper: ACE's (default: paper with CUDA, else cpu)",
-    )
     _add_scene_options(mapping, "train")
-    cpu = PRESETS["cpu"]
-    notes = {name: f"paper: {getattr(MappingConfig(), name)}, cpu: {value}" for name, value in cpu.items()}
-    add_config_options(mapping, MappingConfig, skip=("preset",), defaults_note=notes)
+    _add_preset_and_config(mapping, MappingConfig, PRESETS, "cpu: short schedule for a laptop CPU; paper: ACE's")
     mapping.set_defaults(run=_run_map)
 
 
@@ -130,21 +139,15 @@ def _add_reconstruct(commands: argparse._SubParsersAction) -> None:
     reconstruct.add_argument("images", type=Path, metavar="IMAGES", help="a folder of images, or " + SCENE_HELP)
     reconstruct.add_argument("out", type=Path, metavar="OUT", help="new folder to write")
     reconstruct.add_argument(
-        "--preset",
-        choices=sorted(RECONSTRUCT_PRESETS),
-        default=None,
-        help="cpu: short rounds for a laptop CPU; paper: ACE0's (default: paper with CUDA, else cpu)",
-    )
-    reconstruct.add_argument(
         "--depth", type=Path, help="16-bit mm depth PNGs matched by name, for the RGB-D priors (default: the scene's)"
     )
     reconstruct.add_argument(
         "--seed-depth", type=Path, help="16-bit mm depth PNGs matched by name, used only to map the seed image"
     )
     _add_scene_options(reconstruct, "train")
-    cpu = RECONSTRUCT_PRESETS["cpu"]
-    notes = {name: f"paper: {getattr(ReconstructConfig(), name)}, cpu: {value}" for name, value in cpu.items()}
-    add_config_options(reconstruct, ReconstructConfig, skip=("preset",), defaults_note=notes)
+    _add_preset_and_config(
+        reconstruct, ReconstructConfig, RECONSTRUCT_PRESETS, "cpu: short rounds for a laptop CPU; paper: ACE0's"
+    )
     reconstruct.set_defaults(run=_run_reconstruct)
 
 
@@ -162,8 +165,10 @@ def _add_evaluate_poses(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument("poses", type=Path, metavar="POSES", help="pose file to evaluate")
     evaluate.add_argument("truth", type=Path, metavar="GT_SCENE", help=SCENE_HELP)
     evaluate.add_argument(
-        "--min-confidence", type=int, default=1000, help="inliers above which an image counts as registered "
-        "(default: 1000, the paper's)"
+        "--min-confidence",
+        type=int,
+        default=1000,
+        help="inliers above which an image counts as registered (default: 1000, the paper's)",
     )
     evaluate.add_argument(
         "--inlier-threshold", type=float, default=0.1, help="metres: alignment inlier distance (default: 0.1)"
@@ -357,6 +362,8 @@ def _run_evaluate_poses(args: argparse.Namespace) -> None:
     from scrpriors.eval.pose_evaluation import evaluate_poses, write_evaluation
     from scrpriors.sfm.poses_file import read_poses_file
 
+    if args.json:
+        check_output_file(args.json, "the JSON figures")
     entries = read_poses_file(args.poses)
     evaluation = evaluate_poses(entries, _scene(args, args.truth), args.min_confidence, args.inlier_threshold)
     print(evaluation.table())
@@ -368,6 +375,7 @@ def _run_evaluate_poses(args: argparse.Namespace) -> None:
 def _run_fit_depth_prior(args: argparse.Namespace) -> None:
     from scrpriors.priors.depth_prior import fit_depth_prior, save_depth_prior
 
+    check_output_file(args.out, "the depth prior")
     prior = fit_depth_prior([_scene(args, folder) for folder in args.scenes], args.max_frames, args.seed)
     save_depth_prior(args.out, prior)
     print(f"Laplace depth prior mu = {prior.mu:.3f} m, b = {prior.b:.3f} m written to {args.out}")
@@ -454,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         args.run(args)
-    except (FileNotFoundError, FileExistsError, ValueError, RuntimeError) as error:
+    except (OSError, ValueError, RuntimeError) as error:
         print(f"scrpriors: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -7,9 +7,7 @@ import dataclasses
 import types
 import typing
 
-
-def _option(name: str) -> str:
-    return "--" + name.replace("_", "-")
+from scrpriors.settings import option_name
 
 
 def _base_type(annotation: object) -> type:
@@ -40,11 +38,11 @@ def add_config_options(
         help_text = f"{doc} ({note})" if note else doc
         if kind is bool:
             parser.add_argument(
-                _option(field.name), action=argparse.BooleanOptionalAction, default=None, help=help_text
+                option_name(field.name), action=argparse.BooleanOptionalAction, default=None, help=help_text
             )
         else:
             parser.add_argument(
-                _option(field.name), type=kind, default=None, metavar=field.name.upper(), help=help_text
+                option_name(field.name), type=kind, default=None, metavar=field.name.upper(), help=help_text
             )
 
 

@@ -13,13 +13,15 @@ from scrpriors.atomic import write_text_atomically
 from scrpriors.data import Scene, load_scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.eval import figures
+from scrpriors.eval.depth_evaluation import evaluate_depth
 from scrpriors.eval.metrics import THRESHOLDS, threshold_label
 from scrpriors.eval.scene_coordinates import camera_depth, measured_coordinates
 from scrpriors.localize.localizer import LocalizationResult, LocalizeConfig, ScenePredictor, localize_scene
 from scrpriors.mapping.config import config_from_preset
+from scrpriors.mapping.priors import PRIORS
 from scrpriors.mapping.trainer import map_scene
 from scrpriors.nets.encoder import OUTPUT_STRIDE
-from scrpriors.settings import setting
+from scrpriors.settings import check_settings, setting
 
 logger = logging.getLogger(__name__)
 
@@ -32,12 +34,17 @@ walls at 320x240 was not fitted by a map within the demo's time (docs/results.md
 class DemoConfig:
     """What `demo` generates, maps and reports."""
 
-    seed: int = setting(0, "room to generate (the fixed default makes the demo reproducible)")
-    mapping_frames: int = setting(150, "frames of the mapping trajectory")
-    query_frames: int = setting(60, "frames of the query trajectory")
-    prior: str = setting("laplace-wd", "prior of the second map (the first has none)")
-    iterations: int = setting(3000, "mapping iterations per map")
-    buffer_size: int = setting(256_000, "training buffer features per map")
+    seed: int = setting(0, "room to generate (the fixed default makes the demo reproducible)", minimum=0)
+    mapping_frames: int = setting(150, "frames of the mapping trajectory", minimum=2)
+    query_frames: int = setting(60, "frames of the query trajectory", minimum=1)
+    prior: str = setting(
+        "laplace-wd", "prior of the second map (the first has none)", choices=tuple(p for p in PRIORS if p != "none")
+    )
+    iterations: int = setting(3000, "mapping iterations per map", minimum=1)
+    buffer_size: int = setting(256_000, "training buffer features per map", minimum=1)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
 
 
 @dataclass
@@ -46,6 +53,8 @@ class MethodRun:
     map_path: Path
     map_seconds: float
     located: LocalizationResult
+    depth: dict[str, float]
+    """Depth error of the map's predictions in the query frames (evaluate-depth's metrics)."""
 
 
 def _map_and_localize(
@@ -63,7 +72,7 @@ def _map_and_localize(
         write_text_atomically(timing, f"{time.perf_counter() - start:.1f}\n")
     seconds = float(timing.read_text()) if timing.is_file() else float("nan")
     located = localize_scene(map_path, queries, LocalizeConfig(), out / "poses" / f"{prior}.txt")
-    return MethodRun(name, map_path, seconds, located)
+    return MethodRun(name, map_path, seconds, located, evaluate_depth(map_path, queries))
 
 
 def _cloud(predictor: ScenePredictor, frames) -> tuple[np.ndarray, np.ndarray]:
@@ -86,16 +95,23 @@ def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str],
         f"trajectories, mapped with the `cpu` preset at "
         f"{config.iterations} iterations, relocalized with RANSAC + PnP at 10 px.",
         "",
-        "| map | " + " | ".join(labels) + " | median cm / deg | mapping s | reloc ms/frame |",
-        "|---" * (len(labels) + 4) + "|",
+        "| map | " + " | ".join(labels) + " | median cm / deg | depth Abs Rel | depth Sq Rel | mapping s "
+        "| reloc ms/frame |",
+        "|---" * (len(labels) + 6) + "|",
     ]
     for run in runs:
         s = run.located.summary
         cells = [f"{s.percent_within[label]:.1f}" for label in labels]
         cells += [f"{100 * s.median_translation_m:.1f} / {s.median_rotation_deg:.2f}"]
+        cells += [f"{run.depth['abs_rel']:.3f}", f"{run.depth['sq_rel']:.3f}"]
         cells += [f"{run.map_seconds:.0f}", f"{run.located.ms_per_frame:.0f}"]
         lines.append(f"| {run.name} | " + " | ".join(cells) + " |")
-    lines += ["", "Mapping seconds include building the training buffer.", ""]
+    lines += [
+        "",
+        "Mapping seconds include building the training buffer. Depth: the camera depth of each map's scene "
+        "coordinates in the query frames against the rendered depth (`scrpriors evaluate-depth`).",
+        "",
+    ]
     lines += [f"![{name}]({name})" for name in figure_names]
     return "\n".join(lines) + "\n"
 

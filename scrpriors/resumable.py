@@ -1,10 +1,51 @@
-"""What the resumable training loops share: their clock, learning-rate shape and RNG state."""
+"""What the resumable training loops share: the work folder an interrupted run leaves,
+their clock, learning-rate shape, RNG state, and stopping on a loss that is no longer a
+number."""
 
 from __future__ import annotations
 
+import logging
+import math
+import shutil
 import time
+from pathlib import Path
 
 import torch
+
+from scrpriors.atomic import write_atomically
+
+logger = logging.getLogger(__name__)
+
+
+class WorkFolder:
+    """OUTPUT.work beside an output: what an interrupted run leaves for the next run of the
+    same command, recognised by a fingerprint of its inputs and settings."""
+
+    def __init__(self, output: Path, fingerprint: str) -> None:
+        self.folder = output.with_name(output.name + ".work")
+        stamp = self.folder / "fingerprint.txt"
+        if self.folder.exists() and (not stamp.is_file() or stamp.read_text() != fingerprint):
+            logger.warning("%s: left by a run with other inputs or settings; starting afresh", self.folder)
+            shutil.rmtree(self.folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(fingerprint)
+        # Temporary files of a run killed while writing them: never renamed into place.
+        for stale in self.folder.glob(".*.tmp"):
+            stale.unlink()
+
+    def path(self, name: str) -> Path:
+        return self.folder / name
+
+    def save(self, name: str, payload: dict) -> None:
+        write_atomically(self.path(name), lambda tmp: torch.save(payload, tmp))
+
+    def load(self, name: str) -> dict | None:
+        """The payload saved as `name`, or None; weights and plain values only."""
+        path = self.path(name)
+        return torch.load(path, map_location="cpu", weights_only=True) if path.is_file() else None
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 class RunClock:
@@ -45,3 +86,17 @@ def restore_torch_rng(state: dict) -> None:
     torch.set_rng_state(state["torch_rng"])
     if state.get("cuda_rng") and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda_rng"])
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite: the run stops before the step that would spread it
+    into the weights, keeps its last checkpoint, and writes no model from this state."""
+
+
+def check_finite(loss: float, step: int, what: str, advice: str) -> None:
+    """Stop `what` at `step` when `loss` is NaN or infinite, saying what to try."""
+    if not math.isfinite(loss):
+        raise TrainingDiverged(
+            f"{what} diverged: the loss is {loss} at step {step}. Nothing was written from this state and "
+            f"the last checkpoint, if any, is kept. Try {advice}."
+        )

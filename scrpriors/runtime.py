@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import contextlib
+import re
 
 import torch
 
 
 def resolve_device(name: str = "auto") -> torch.device:
-    """'auto' picks CUDA when present, else the CPU."""
+    """'auto' picks CUDA when present, else the CPU; 'cpu', 'cuda' and 'cuda:N' name one."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not re.fullmatch(r"cpu|cuda(:\d+)?", name):
+        raise ValueError(f"--device {name!r} is not a device; use 'auto', 'cpu', 'cuda' or 'cuda:N'")
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise RuntimeError(f"--device {name} asked for, but PyTorch sees no CUDA device")
     return torch.device(name)

@@ -1,17 +1,70 @@
-"""Declaring config fields with their one-line documentation, read by the CLI generator,
-and applying named presets on top of a config's defaults."""
+"""Declaring config fields with their one-line documentation and accepted range, read by
+the CLI generator and checked when a config is made; applying named presets on top of a
+config's defaults."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, TypeVar
 
 Config = TypeVar("Config")
 
 
-def setting(default: Any, doc: str) -> Any:
-    """A dataclass field with `default` and the `doc` shown by `--help`."""
-    return dataclasses.field(default=default, metadata={"help": doc})
+def setting(
+    default: Any,
+    doc: str,
+    *,
+    minimum: float | None = None,
+    above: float | None = None,
+    maximum: float | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    """A dataclass field with `default`, the `doc` shown by `--help`, and the values it accepts:
+    at least `minimum`, greater than `above`, at most `maximum`, one of `choices`."""
+    limits = {"minimum": minimum, "above": above, "maximum": maximum, "choices": choices}
+    return dataclasses.field(default=default, metadata={"help": doc} | limits)
+
+
+def option_name(field_name: str) -> str:
+    return "--" + field_name.replace("_", "-")
+
+
+def _problem(value: Any, field: dataclasses.Field) -> str | None:
+    """What is wrong with `value` for `field`'s limits, or None."""
+    meta = field.metadata
+    if meta.get("choices") is not None and value not in meta["choices"]:
+        return f"must be one of {', '.join(meta['choices'])}"
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return None
+    if not math.isfinite(value):
+        return "must be a finite number"
+    if meta.get("minimum") is not None and value < meta["minimum"]:
+        return f"must be at least {meta['minimum']:g}"
+    if meta.get("above") is not None and value <= meta["above"]:
+        return f"must be greater than {meta['above']:g}"
+    if meta.get("maximum") is not None and value > meta["maximum"]:
+        return f"must be at most {meta['maximum']:g}"
+    return None
+
+
+def check_settings(config: Any) -> None:
+    """Refuse the first field of `config` outside its accepted values (NaN and inf included),
+    naming its option; None means 'the default' and is always accepted."""
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        problem = None if value is None else _problem(value, field)
+        if problem:
+            raise ValueError(f"{option_name(field.name)} {problem}; got {value!r}")
+
+
+def check_order(config: Any, low: str, high: str) -> None:
+    """Refuse a config whose field `low` exceeds its field `high`."""
+    if getattr(config, low) > getattr(config, high):
+        raise ValueError(
+            f"{option_name(low)} ({getattr(config, low)!r}) must not exceed {option_name(high)} "
+            f"({getattr(config, high)!r})"
+        )
 
 
 def config_with_preset(config_type: type[Config], presets: dict[str, dict], preset: str, /, **overrides) -> Config:

@@ -32,3 +32,15 @@ def test_failed_write_leaves_nothing(tmp_path):
     with pytest.raises(RuntimeError):
         write_atomically(tmp_path / "map.pt", fail)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_work_folder_drops_a_killed_writers_temp_files_and_another_runs_state(tmp_path):
+    from scrpriors.resumable import WorkFolder
+
+    work = WorkFolder(tmp_path / "out", "run A")
+    work.save("state.pt", {"round": 3})
+    (work.folder / ".state.pt.x1y2.tmp").write_bytes(b"")
+    again = WorkFolder(tmp_path / "out", "run A")
+    assert again.load("state.pt") == {"round": 3} and not list(again.folder.glob("*.tmp"))
+    other = WorkFolder(tmp_path / "out", "run B")
+    assert other.load("state.pt") is None

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -37,7 +38,7 @@ def test_map_localize_and_fit_prior_from_the_command_line(data_dir, tmp_path, ca
     pngs = sorted(depth_out.glob("*.png"))
     assert len(pngs) == len(list((split / "rgb").iterdir()))
     depth_mm = cv2.imread(str(pngs[0]), cv2.IMREAD_UNCHANGED)
-    assert depth_mm.dtype == np.uint16 and depth_mm.shape == (60, 80) and depth_mm.min() >= 1
+    assert depth_mm.dtype == np.uint16 and depth_mm.shape == (60, 80)
     prior_file = tmp_path / "prior.json"
     assert main(["fit-depth-prior", str(split), "--out", str(prior_file)]) == 0
     prior = json.loads(prior_file.read_text())
@@ -52,7 +53,7 @@ def test_map_localize_and_fit_prior_from_the_command_line(data_dir, tmp_path, ca
             ["localize", "{tmp}/none.pt", "{stairs}", "--poses-out", "{tmp}/p.txt"],
             "none.pt: map file not found",
         ),
-        (["map", "{stairs}", "{tmp}/m.pt", "--prior", "gaussian"], "unknown prior 'gaussian'"),
+        (["map", "{stairs}", "{tmp}/m.pt", "--prior", "gaussian"], "--prior must be one of none, laplace-nll"),
     ],
 )
 def test_errors_name_the_problem(args, message, tmp_path, data_dir, capsys):
@@ -73,3 +74,57 @@ def test_preset_option_reaches_the_config_once(data_dir, tmp_path):
     from scrpriors.mapfile import load_map
 
     assert load_map(tmp_path / "m.pt").config["preset"] == "cpu"
+
+
+SHIPPED_PRIOR = Path(__file__).resolve().parents[1] / "scrpriors" / "weights" / "diffusion-rooms.pt"
+TINY_MAP = ["--buffer-size", "2048", "--batch-size", "256", "--iterations", "30"]
+
+
+@pytest.fixture(scope="module")
+def stairs_split(data_dir, tmp_path_factory):
+    split = tmp_path_factory.mktemp("stairs") / "train"
+    assert main(["convert", str(data_dir / "7scenes-stairs-mini" / "stairs"), str(split), "--frames", "every:2"]) == 0
+    assert len(list((split / "rgb").iterdir())) >= 2
+    assert main(["fit-depth-prior", str(split), "--out", str(split.parent / "prior.json")]) == 0
+    return split
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["map", "{split}", "{tmp}/nll.pt", "--prior", "laplace-nll", "--depth-prior", "{split}/../prior.json"],
+        ["map", "{split}", "{tmp}/diff.pt", "--prior", "diffusion", "--diffusion-prior", str(SHIPPED_PRIOR)],
+        ["map", "{split}", "{tmp}/sift.pt", "--encoder", "dense-sift"],
+        ["map", "{split}", "{tmp}/random.pt", "--encoder", "random:3"],
+    ],
+    ids=["depth-prior", "diffusion-prior-file", "dense-sift", "random-encoder"],
+)
+def test_readme_map_options_run_through_main(stairs_split, tmp_path, args):
+    from scrpriors.mapfile import load_map
+
+    filled = [a.format(split=stairs_split, tmp=tmp_path) for a in args]
+    assert main([*filled, *TINY_MAP]) == 0
+    recorded = load_map(Path(filled[2])).config
+    given = dict(zip(filled[3::2], filled[4::2], strict=True))
+    assert recorded["prior"] == given.get("--prior", "none")
+    if "--depth-prior" in given:
+        prior = json.loads(Path(given["--depth-prior"]).read_text())
+        assert recorded["depth_prior"] == given["--depth-prior"] and 0.3 < prior["mu"] < 5
+    if "--encoder" in given:
+        assert load_map(Path(filled[2])).encoder.source == given["--encoder"]
+
+
+def test_readme_synth_and_prior_training_options_run_through_main(tmp_path):
+    rooms = tmp_path / "rooms"
+    synth = ["synth", str(rooms), "--scenes", "2", "--mapping-frames", "2", "--query-frames", "2", "--points", "300",
+             "--width", "64", "--height", "48"]
+    assert main(synth) == 0
+    assert sorted(p.name for p in rooms.iterdir()) == ["scene-0000", "scene-0001"]
+    assert len(list((rooms / "scene-0001" / "test" / "rgb").iterdir())) == 2
+    run = tmp_path / "prior-run"
+    train = ["train-diffusion-prior", str(rooms), "--out", str(run), "--max-minutes", "0", "--steps", "50",
+             "--batch-size", "1", "--points", "256", "--warmup-steps", "1", "--width", "0.25"]
+    assert main(train) == 0
+    from scrpriors.priors.diffusion_model import load_diffusion_model
+
+    assert load_diffusion_model(run / "prior.pt").record["steps"] == 1, "--max-minutes 0 stops after one step"

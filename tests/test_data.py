@@ -109,7 +109,7 @@ def test_bad_pose_error_names_file(tmp_path):
 def test_empty_and_mismatched_folders_are_explained(tmp_path):
     root = _ace_split(tmp_path / "s")
     (root / "poses" / "1.txt").unlink()
-    with pytest.raises(DatasetError, match="1 files but 2 images"):
+    with pytest.raises(DatasetError, match=r"poses: no file for 1\.png"):
         load_scene(root)
     empty = _ace_split(tmp_path / "e", count=0)
     with pytest.raises(DatasetError, match="no images found"):

@@ -136,3 +136,17 @@ def test_shipped_prior_finds_a_real_room_more_plausible_than_noise(data_dir):
     clouds = {"room": room_n3, "noise": rng.uniform(room_n3.min(0), room_n3.max(0), room_n3.shape).astype(np.float32)}
     losses = paired_denoising_losses(loaded.model, clouds, draws=4, max_t=10)
     assert np.mean(losses["room"]) < np.mean(losses["noise"])
+
+
+class _Payload:
+    """Stands for any object a downloaded file could make the unpickler build."""
+
+
+def test_a_prior_file_holding_more_than_weights_is_refused_unread(tmp_path):
+    from scrpriors.priors.diffusion_model import FORMAT, load_diffusion_model
+
+    path = tmp_path / "downloaded.pt"
+    torch.save({"format": FORMAT, "record": _Payload()}, path)
+    with pytest.raises(ValueError, match="downloaded.pt: not a scrpriors diffusion prior, or one holding more"):
+        load_diffusion_model(path)
+    assert load_diffusion_model("rooms").record["torch"].startswith("2."), "the shipped prior loads weights-only"

@@ -74,3 +74,142 @@ def test_rgbd_prior_without_depth_is_refused(tmp_path, data_dir):
     with pytest.raises(DatasetError, match="needs depth maps"):
         trainer.map_scene(no_depth, tmp_path / "m.pt", config_from_preset("cpu", prior="rgbd-laplace", **TINY))
     assert not np.any([p.name.endswith(".pt") for p in tmp_path.iterdir()])
+
+
+def _optimisation(scaler=None, **settings):
+    from scrpriors.nets.head import Head
+
+    torch.manual_seed(0)
+    head = Head(torch.zeros(3), 0, in_channels=8)
+    config = config_from_preset("cpu", iterations=10, **settings)
+    optimisation = trainer._Optimisation(head, config, torch.device("cpu"))
+    if scaler is not None:
+        optimisation.scaler = scaler
+    return optimisation
+
+
+def _step(optimisation, scale=1.0):
+    loss = optimisation.head(torch.ones(4, 8)).sum() * scale
+    optimisation.step(loss)
+
+
+def test_resume_across_devices_restores_everything_but_a_missing_loss_scale():
+    """A CPU run saves a disabled scaler's empty state; an enabled (CUDA-like) scaler starts afresh."""
+    cpu = _optimisation()
+    _step(cpu)
+    saved = cpu.state(1)
+    gpu_like = _optimisation(torch.amp.GradScaler("cpu", enabled=True))
+    assert gpu_like.restore(saved) == 1
+    assert gpu_like.schedule.last_epoch == 1 and gpu_like.scaler.get_scale() == 65536.0
+    for key, value in cpu.head.state_dict().items():
+        assert torch.equal(value, gpu_like.head.state_dict()[key])
+    _step(gpu_like)
+    back_on_cpu = _optimisation()
+    assert back_on_cpu.restore(gpu_like.state(2)) == 2 and back_on_cpu.schedule.last_epoch == 2
+
+
+def test_schedule_waits_while_the_loss_scaler_skips_steps():
+    optimisation = _optimisation(torch.amp.GradScaler("cpu", enabled=True))
+    before = [p.detach().clone() for p in optimisation.head.parameters()]
+    _step(optimisation, scale=float("inf"))
+    assert optimisation.schedule.last_epoch == 0, "a skipped step must not advance the learning rate"
+    assert all(torch.equal(a, b) for a, b in zip(before, optimisation.head.parameters(), strict=True))
+    _step(optimisation)
+    assert optimisation.schedule.last_epoch == 1
+
+
+@pytest.mark.parametrize("cycle", [True, False])
+def test_beta1_cycles_only_when_asked(cycle):
+    optimisation = _optimisation(cycle_beta1=cycle)
+    for _ in range(5):
+        _step(optimisation)
+    assert (optimisation.optimizer.param_groups[0]["betas"][0] != 0.9) == cycle
+
+
+def test_nan_loss_stops_mapping_keeps_the_last_checkpoint_and_writes_no_map(kitchen_frames, tmp_path, monkeypatch):
+    scene = kitchen_frames.subset([0, 1])
+    real_loss = trainer.mapping_loss
+    calls = {"count": 0}
+
+    def diverging_loss(*args):
+        calls["count"] += 1
+        loss = real_loss(*args)
+        return loss * float("nan") if calls["count"] > 130 else loss
+
+    monkeypatch.setattr(trainer, "mapping_loss", diverging_loss)
+    saved = []
+    monkeypatch.setattr(trainer.WorkFolder, "save", lambda self, name, payload: saved.append(payload["iteration"]))
+    config = config_from_preset("cpu", **{**TINY, "iterations": 300, "checkpoint_seconds": 1e9})
+    with pytest.raises(trainer.TrainingDiverged, match="before 200.*lower --max-lr"):
+        trainer.map_scene(scene, tmp_path / "m.pt", config)
+    assert not (tmp_path / "m.pt").exists() and saved == []
+    assert (tmp_path / "m.pt.work" / "buffer.pt").is_file(), "what the next run can use is kept"
+
+
+def test_ctrl_c_saves_a_checkpoint_that_the_next_run_resumes(kitchen_frames, tmp_path, monkeypatch):
+    scene = kitchen_frames.subset([0, 1])
+    config = config_from_preset("cpu", **{**TINY, "checkpoint_seconds": 1e9})
+    real_loss = trainer.mapping_loss
+    calls = {"count": 0}
+
+    def interrupted_loss(*args):
+        calls["count"] += 1
+        if calls["count"] == 31:
+            raise KeyboardInterrupt
+        return real_loss(*args)
+
+    monkeypatch.setattr(trainer, "mapping_loss", interrupted_loss)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.map_scene(scene, tmp_path / "m.pt", config)
+    monkeypatch.setattr(trainer, "mapping_loss", real_loss)
+    assert trainer.map_scene(scene, tmp_path / "m.pt", config).resumed_from == 30
+
+
+def test_a_changed_pose_file_is_not_resumed_with_the_old_buffer(kitchen_frames, tmp_path, monkeypatch):
+    from scrpriors.data.ace_format import write_ace_split
+
+    split = write_ace_split(kitchen_frames.subset([0, 1]), tmp_path / "split")
+    config = config_from_preset("cpu", **TINY)
+    monkeypatch.setattr(trainer, "mapping_loss", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(KeyboardInterrupt):
+        trainer.map_scene(load_scene(split), tmp_path / "m.pt", config)
+    pose = sorted((split / "poses").iterdir())[0]
+    matrix = np.loadtxt(pose)
+    matrix[0, 3] += 0.05
+    np.savetxt(pose, matrix)
+    monkeypatch.undo()
+    result = trainer.map_scene(load_scene(split), tmp_path / "m.pt", config)
+    assert result.resumed_from == 0 and result.buffer_seconds > 0
+
+
+def test_map_file_keeps_far_coordinates_in_fp32_and_weights_in_fp16(tmp_path):
+    from scrpriors.mapfile import save_map
+    from scrpriors.nets.encoder import EncoderIdentity
+    from scrpriors.nets.head import Head
+
+    utm = torch.tensor([447_123.37, 5_411_987.61, 101.25])
+    head = Head(utm, 1)
+    save_map(tmp_path / "utm.pt", head, EncoderIdentity("scrpriors", "0" * 64), {})
+    loaded = load_map(tmp_path / "utm.pt").head
+    for key, value in head.named_buffers():
+        assert torch.equal(loaded.get_buffer(key), value), f"{key} is stored in fp32, as trained"
+    for key, value in head.named_parameters():
+        assert torch.equal(loaded.get_parameter(key), value.detach().half().float()), key
+    near = Head(torch.tensor([101.3, -20.7, 1.2]), 1)
+    save_map(tmp_path / "near.pt", near, EncoderIdentity("scrpriors", "0" * 64), {})
+    payload = torch.load(tmp_path / "near.pt", weights_only=True)
+    torch.save({**payload, "head": {k: v.half() for k, v in payload["head"].items()}}, tmp_path / "old.pt")
+    assert torch.allclose(load_map(tmp_path / "old.pt").head.mean, near.mean, atol=0.05), "old fp16 maps load"
+
+
+def test_a_map_with_nan_weights_is_refused_when_loaded(tmp_path):
+    from scrpriors.mapfile import save_map
+    from scrpriors.nets.encoder import EncoderIdentity
+    from scrpriors.nets.head import Head
+
+    head = Head(torch.zeros(3), 1)
+    with torch.no_grad():
+        head.fc3.weight[0] = float("nan")
+    save_map(tmp_path / "nan.pt", head, EncoderIdentity("scrpriors", "0" * 64), {})
+    with pytest.raises(ValueError, match="nan.pt: the head's weights hold NaN"):
+        load_map(tmp_path / "nan.pt")

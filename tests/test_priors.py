@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -81,6 +83,27 @@ def test_dsac_rgbd_claims_far_points_with_depth_only():
     assert coords.grad[2].abs().sum() == 0, "no depth, no distance term"
 
 
+def test_dsac_rgbd_inside_the_loss_replaces_the_claimed_samples_terms_only():
+    """A far point with depth leaves reprojection to the prior's distance; a near one keeps
+    its reprojection term; one without depth and behind the camera keeps ACE's 10 m pull."""
+    pixels = torch.tensor([[330.0, 240.0], [322.0, 240.0], [320.0, 240.0]])
+    coords = torch.tensor([[0.1, 0.0, 2.5], [0.0, 0.0, 2.02], [0.0, 0.0, -1.0]], requires_grad=True)
+    identity = torch.eye(4)[:3].expand(3, 3, 4)
+    measured = torch.tensor([2.0, 2.0, 0.0])
+    batch = make_batch(coords, identity, identity, K.expand(3, 3, 3), pixels, measured, 0, 100)
+    prior = DSACRGBDPrior(1.0)
+    assert prior.claimed_b(batch).tolist() == [True, False, False]
+    tau = 50.0
+    near_reprojection = tau * math.tanh(batch.reprojection_error_b[1].item() / tau)
+    offset = coords[0].detach() - torch.tensor([0.04, 0.0, 2.0])  # its target: 2 m along its pixel's ray
+    expected = (near_reprojection + 11.0 + float(offset.norm())) / 3
+    assert near_reprojection > 1.0
+    loss = mapping_loss(batch, "ace", prior, tau)
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    loss.backward()
+    torch.testing.assert_close(coords.grad[0], offset / offset.norm() / 3, rtol=1e-4, atol=1e-6)
+
+
 def test_dynamic_tanh_threshold_schedule():
     assert soft_clamp_tau(0, 100) == pytest.approx(51.0)
     assert soft_clamp_tau(100, 100) == pytest.approx(1.0)
@@ -96,12 +119,23 @@ def test_ace_structure_pulls_points_behind_the_camera_to_10m_along_the_ray():
     assert float(coords.grad[0, 2]) == pytest.approx(-1.0)
 
 
-def test_probabilistic_structure_adds_weighted_prior_to_reprojection():
-    pixels = torch.tensor([[330.0, 240.0]])
-    batch, _ = batch_at_depths(torch.tensor([2.0]), pixels_b2=pixels)
+def test_structures_differ_on_invalid_predictions_and_both_add_the_weighted_prior():
+    """One prediction 5 px off at 2 m, one behind the camera: 'probabilistic' soft-clamps both
+    reprojection errors, 'ace' pulls the invalid one to 10 m along its ray (L1)."""
+    pixels = torch.tensor([[330.0, 240.0], [320.0, 240.0]])
+    coords = torch.tensor([[0.06, 0.0, 2.0], [0.0, 0.0, -1.0]])
+    identity = torch.eye(4)[:3].expand(2, 3, 4)
+    batch = make_batch(coords, identity, identity, K.expand(2, 3, 3), pixels, None, 0, 100)
     prior = LaplaceNLLPrior(0.1, 1.73, 0.6)
-    loss = mapping_loss(batch, "probabilistic", prior)
-    assert loss.item() == pytest.approx(prior(batch).item(), abs=1e-5)
+    tau = 50.0
+    errors = batch.reprojection_error_b
+    assert errors[0].item() == pytest.approx(5.0, abs=1e-4) and errors[1].item() > 1000
+    clamp = lambda e: tau * math.tanh(e / tau)  # noqa: E731
+    probabilistic = (clamp(errors[0].item()) + clamp(errors[1].item())) / 2 + prior(batch).item()
+    ace = (clamp(errors[0].item()) + abs(-1.0 - 10.0)) / 2 + prior(batch).item()
+    assert mapping_loss(batch, "probabilistic", prior, tau).item() == pytest.approx(probabilistic, rel=1e-5)
+    assert mapping_loss(batch, "ace", prior, tau).item() == pytest.approx(ace, rel=1e-5)
+    assert abs(probabilistic - ace) > 10
 
 
 def test_fit_laplace_recovers_parameters():

@@ -123,7 +123,7 @@ def test_interrupted_run_resumes_at_its_round(room, tmp_path, monkeypatch):
     [
         (["reconstruct", "{empty}", "{tmp}/out"], "not a readable scene folder"),
         (["reconstruct", "{single}", "{tmp}/out"], "at least two"),
-        (["reconstruct", "{room}", "{tmp}/out", "--focal", "-3"], "--focal -3.0: must be a positive"),
+        (["reconstruct", "{room}", "{tmp}/out", "--focal", "-3"], "--focal must be greater than 0; got -3.0"),
         (["reconstruct", "{room}", "{tmp}/out", "--depth", "{empty}"], "no depth map for frame-000000.png"),
         (["reconstruct", "{room}", "{tmp}/out", "--prior", "rgbd-laplace", "--layout", "images"], "has no depth map"),
         (["reconstruct", "{mixed}", "{tmp}/out"], "resize the images to one size"),

@@ -1,6 +1,8 @@
 """The ACE / DSAC* split folder: rgb/, poses/, calibration/ and optional depth/.
 
-Files are paired by sorted file name. poses/*.txt hold 4x4 camera-to-world matrices,
+Files are paired by name: an image's name without its suffix and an optional '.color'
+tag ('seq1_frame00000.color.png') names its 'seq1_frame00000.pose.txt', '.calibration.txt'
+and '.depth.png' (the tags are optional). poses/*.txt hold 4x4 camera-to-world matrices,
 calibration/*.txt one focal length (principal point at the image centre) or a 3x3 K,
 depth/*.png 16-bit depth in millimetres registered to the RGB image (0 = invalid).
 """
@@ -14,7 +16,7 @@ import numpy as np
 
 from scrpriors.atomic import atomic_folder
 from scrpriors.data.images import IMAGE_SUFFIXES, image_size, write_depth_mm
-from scrpriors.data.poses_io import read_cam_to_world, read_matrix, write_cam_to_world
+from scrpriors.data.poses_io import read_cam_to_world, read_intrinsics, write_cam_to_world
 from scrpriors.data.scene import DatasetError, DepthSource, Frame, Scene
 from scrpriors.geometry import Intrinsics
 
@@ -23,18 +25,37 @@ def is_ace_split(folder: Path) -> bool:
     return (folder / "rgb").is_dir() and (folder / "calibration").is_dir()
 
 
+FILE_TAGS = (".color", ".pose", ".calibration", ".depth")
+
+
 def _sorted_files(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in suffixes)
 
 
-def read_calibration(path: Path, width: int, height: int) -> Intrinsics:
-    values = read_matrix(path)
-    if values.size == 1:
-        return Intrinsics.from_focal(float(values[0]), width, height)
-    if values.size == 9:
-        k = values.reshape(3, 3)
-        return Intrinsics(*map(float, k[[0, 1, 0, 1], [0, 1, 2, 2]]), width, height)
-    raise DatasetError(f"{path}: expected one focal length or a 3x3 K, found {values.size} numbers")
+def frame_key(path: Path) -> str:
+    """The name a frame's files share: 'seq1_frame00000' for 'seq1_frame00000.pose.txt'."""
+    stem = path.stem
+    for tag in FILE_TAGS:
+        stem = stem.removesuffix(tag)
+    return stem
+
+
+def _paired(images: list[Path], files: list[Path], folder: Path) -> list[Path]:
+    """`files` in the order of `images`, matched by frame_key; refuses any image or file left without a partner."""
+    keys = [frame_key(image) for image in images]
+    if len(set(keys)) < len(keys):
+        twin = next(image.name for image, key in zip(images, keys, strict=True) if keys.count(key) > 1)
+        raise DatasetError(f"{folder.parent / 'rgb'}: {twin} shares its name with another image; rename one")
+    by_key = {frame_key(f): f for f in files}
+    missing = [image.name for image in images if frame_key(image) not in by_key]
+    extra = sorted(set(by_key) - {frame_key(image) for image in images})
+    if missing or extra:
+        problem = f"no file for {missing[0]}" if missing else f"{by_key[extra[0]].name} matches no image in rgb/"
+        raise DatasetError(
+            f"{folder}: {problem} ({len(missing)} images without a file, {len(extra)} files without an image); "
+            "files pair with images by name, e.g. rgb/X.color.png with X.pose.txt, X.calibration.txt, X.depth.png"
+        )
+    return [by_key[frame_key(image)] for image in images]
 
 
 def read_ace_split(folder: Path) -> Scene:
@@ -44,16 +65,13 @@ def read_ace_split(folder: Path) -> Scene:
     if not images:
         raise DatasetError(f"{folder / 'rgb'}: no images found (expected .png or .jpg files)")
     calibrations = _sorted_files(folder / "calibration", (".txt",))
-    poses = _sorted_files(folder / "poses", (".txt",)) if (folder / "poses").is_dir() else []
-    depths = _sorted_files(folder / "depth", (".png",)) if (folder / "depth").is_dir() else []
-    for name, files in (("calibration", calibrations), ("poses", poses), ("depth", depths)):
-        if files and len(files) != len(images):
-            raise DatasetError(
-                f"{folder / name}: {len(files)} files but {len(images)} images in rgb/; "
-                "files are paired by sorted name, so the counts must match"
-            )
     if not calibrations:
         raise DatasetError(f"{folder / 'calibration'}: no calibration files found")
+    calibrations = _paired(images, calibrations, folder / "calibration")
+    poses = _sorted_files(folder / "poses", (".txt",)) if (folder / "poses").is_dir() else []
+    poses = _paired(images, poses, folder / "poses") if poses else []
+    depths = _sorted_files(folder / "depth", (".png",)) if (folder / "depth").is_dir() else []
+    depths = _paired(images, depths, folder / "depth") if depths else []
     frames = []
     for i, image_path in enumerate(images):
         width, height = image_size(image_path)
@@ -61,7 +79,7 @@ def read_ace_split(folder: Path) -> Scene:
             Frame(
                 name=image_path.name,
                 image_path=image_path,
-                intrinsics=read_calibration(calibrations[i], width, height),
+                intrinsics=read_intrinsics(calibrations[i], width, height),
                 cam_to_world=read_cam_to_world(poses[i]) if poses else None,
                 depth=DepthSource(depths[i]) if depths else None,
             )

@@ -1,4 +1,9 @@
-"""Reading and writing images and 16-bit depth maps."""
+"""Reading and writing images and 16-bit depth maps.
+
+Images are read by one library (Pillow) as they are stored: their EXIF orientation is
+ignored, as COLMAP and ACE ignore it, so that calibration, poses, exports and `image_size`
+all refer to the stored pixel grid. A truncated file is an error, not a grey image.
+"""
 
 from __future__ import annotations
 
@@ -6,17 +11,34 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 INVALID_DEPTH_MM = (0, 65535)
 
 
+def _unreadable(path: Path, error: Exception) -> FileNotFoundError:
+    return FileNotFoundError(f"{path}: missing, truncated or not a readable image ({error})")
+
+
 def read_rgb(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB; raises FileNotFoundError naming a missing or unreadable file."""
-    image_bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image_bgr is None:
-        raise FileNotFoundError(f"{path}: missing or not a readable image")
-    return cv2.cvtColor(image_bgr, cv2.COLOR_BGR2RGB)
+    """(H, W, 3) uint8 RGB as stored; raises FileNotFoundError naming a missing, truncated or
+    unreadable file."""
+    try:
+        with Image.open(path) as image:
+            return np.asarray(image.convert("RGB"))
+    except (OSError, SyntaxError, ValueError) as error:
+        raise _unreadable(path, error) from error
+
+
+def check_readable(path: Path) -> None:
+    """Decode `path` (JPEGs at 1/8 scale, which still reads every byte) or raise as `read_rgb` would."""
+    try:
+        with Image.open(path) as image:
+            image.draft("L", (image.width // 8, image.height // 8))
+            image.load()
+    except (OSError, SyntaxError, ValueError) as error:
+        raise _unreadable(path, error) from error
 
 
 def read_depth_mm(path: Path) -> np.ndarray:
@@ -35,14 +57,12 @@ def read_depth_mm(path: Path) -> np.ndarray:
 
 
 def image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image, reading only its header."""
-    from PIL import Image
-
+    """(width, height) of an image as stored, reading only its header."""
     try:
         with Image.open(path) as image:
             return image.size
-    except (FileNotFoundError, OSError) as error:
-        raise FileNotFoundError(f"{path}: missing or not a readable image ({error})") from error
+    except (OSError, SyntaxError, ValueError) as error:
+        raise _unreadable(path, error) from error
 
 
 def write_depth_mm(path: Path, depth_m: np.ndarray) -> None:

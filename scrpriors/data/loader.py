@@ -36,23 +36,67 @@ def select_frames(count: int, spec: str) -> list[int]:
     )
 
 
+LAYOUT_CONTENTS = {
+    "ace": "an ACE split: rgb/, calibration/, and poses/ and depth/ when known",
+    "7scenes": "a 7-Scenes scene: TrainSplit.txt, TestSplit.txt and seq-XX/ folders",
+    "7scenes-flat": "7-Scenes frames in one folder: frame-XXXXXX.color.png, .pose.txt, .depth.png",
+    "flat": "frame-XXXXXX.color.png with .pose.txt (and .depth.png) files and camera-intrinsics.txt",
+    "images": "a folder of .jpg/.png images (for reconstruct)",
+}
+"""What each layout expects to find, for the messages of a folder that matches none."""
+
+
+def _matches(folder: Path, layout: str) -> bool:
+    if layout == "ace":
+        return ace_format.is_ace_split(folder)
+    if layout == "7scenes":
+        return seven_scenes.is_original_layout(folder)
+    if layout in ("7scenes-flat", "flat"):
+        return seven_scenes.is_flat_folder(folder)
+    return image_folder.is_image_folder(folder)
+
+
+def _layout_error(folder: Path, problem: str) -> DatasetError:
+    expected = "; ".join(f"--layout {name}: {contents}" for name, contents in LAYOUT_CONTENTS.items())
+    return DatasetError(f"{folder}: {problem}. Expected {expected}")
+
+
 def detect_layout(folder: Path) -> str:
-    if ace_format.is_ace_split(folder):
-        return "ace"
-    if seven_scenes.is_original_layout(folder):
-        return "7scenes"
-    if seven_scenes.is_flat_folder(folder):
-        if seven_scenes.looks_like_kinect_depth_intrinsics(folder):
+    for layout in ("ace", "7scenes", "flat", "images"):
+        if not _matches(folder, layout):
+            continue
+        if layout == "flat" and seven_scenes.looks_like_kinect_depth_intrinsics(folder):
             logger.info("%s: 7-Scenes Kinect depth intrinsics found; using the 7-Scenes RGB model", folder)
             return "7scenes-flat"
-        return "flat"
-    if image_folder.is_image_folder(folder):
-        return "images"
-    raise DatasetError(
-        f"{folder}: not a readable scene folder. Expected an ACE split (rgb/, poses/, "
-        "calibration/), a 7-Scenes scene (TrainSplit.txt, seq-XX/), or frame-XXXXXX.* files "
-        "with camera-intrinsics.txt, or a folder of .jpg/.png images"
+        return layout
+    raise _layout_error(folder, "not a readable scene folder")
+
+
+def _check_consistent(scene: Scene) -> None:
+    """Refuse depth for only some frames (a convert or an RGB-D prior would silently drop it
+    all); warn about images of different sizes, which are read each with its intrinsics."""
+    with_depth = sum(frame.depth is not None for frame in scene.frames)
+    if 0 < with_depth < len(scene):
+        missing = next(frame for frame in scene.frames if frame.depth is None)
+        raise DatasetError(
+            f"{scene.root}: {missing.name} has no depth map, while {with_depth} of {len(scene)} frames have one; "
+            "add the missing depth maps or remove those frames"
+        )
+    first = scene.frames[0].intrinsics
+    other = next(
+        (f for f in scene.frames if (f.intrinsics.width, f.intrinsics.height) != (first.width, first.height)), None
     )
+    if other is not None:
+        logger.warning(
+            "%s: %s is %dx%d but %s is %dx%d; each image is used with its own intrinsics",
+            scene.root,
+            other.name,
+            other.intrinsics.width,
+            other.intrinsics.height,
+            scene.frames[0].name,
+            first.width,
+            first.height,
+        )
 
 
 def load_scene(folder: str | Path, split: str = "train", frames: str = "all", layout: str = "auto") -> Scene:
@@ -66,7 +110,10 @@ def load_scene(folder: str | Path, split: str = "train", frames: str = "all", la
         raise DatasetError(f"{folder}: no such folder")
     if layout not in LAYOUTS:
         raise DatasetError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
-    layout = detect_layout(folder) if layout == "auto" else layout
+    if layout == "auto":
+        layout = detect_layout(folder)
+    elif not _matches(folder, layout):
+        raise _layout_error(folder, f"does not look like --layout {layout} ({LAYOUT_CONTENTS[layout]})")
     if layout == "ace":
         scene = ace_format.read_ace_split(folder)
     elif layout == "7scenes":
@@ -75,6 +122,7 @@ def load_scene(folder: str | Path, split: str = "train", frames: str = "all", la
         scene = image_folder.read_image_folder(folder)
     else:
         scene = seven_scenes.read_flat_folder(folder, kinect=layout == "7scenes-flat")
+    _check_consistent(scene)
     indices = select_frames(len(scene), frames)
     if not indices:
         raise DatasetError(f"{folder}: frame selection {frames!r} leaves no frames of {len(scene)}")

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from scrpriors.data.scene import DatasetError
-from scrpriors.geometry import check_rigid
+from scrpriors.geometry import Intrinsics, check_rigid
 
 
 def read_matrix(path: Path) -> np.ndarray:
@@ -33,3 +33,31 @@ def read_cam_to_world(path: Path) -> np.ndarray:
 
 def write_cam_to_world(path: Path, cam_to_world: np.ndarray) -> None:
     path.write_text("\n".join(" ".join(f"{v:.10g}" for v in row) for row in cam_to_world) + "\n")
+
+
+def read_intrinsics(path: Path, width: int, height: int) -> Intrinsics:
+    """One focal length or a 3x3 K, checked: positive finite focal lengths, K's last row
+    0 0 1, the principal point inside the image."""
+    values = read_matrix(path)
+    if values.size == 1:
+        intrinsics = Intrinsics.from_focal(float(values[0]), width, height)
+    elif values.size == 9:
+        k = values.reshape(3, 3)
+        if not np.allclose(k[2], [0, 0, 1]) or k[1, 0] != 0:
+            raise DatasetError(
+                f"{path}: a 3x3 K must be [[fx 0 cx] [0 fy cy] [0 0 1]]; found last rows {k[1:].tolist()}"
+            )
+        intrinsics = Intrinsics(*map(float, k[[0, 1, 0, 1], [0, 1, 2, 2]]), width, height)
+    else:
+        raise DatasetError(f"{path}: expected one focal length or a 3x3 K, found {values.size} numbers")
+    if not all(np.isfinite([intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy])):
+        raise DatasetError(f"{path}: the calibration holds NaN or inf")
+    if intrinsics.fx <= 0 or intrinsics.fy <= 0:
+        raise DatasetError(
+            f"{path}: focal lengths must be positive pixels; found fx {intrinsics.fx:g}, fy {intrinsics.fy:g}"
+        )
+    if not (0 < intrinsics.cx < width and 0 < intrinsics.cy < height):
+        raise DatasetError(
+            f"{path}: principal point ({intrinsics.cx:g}, {intrinsics.cy:g}) is outside the {width}x{height} image"
+        )
+    return intrinsics

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from scrpriors.data.images import image_size
-from scrpriors.data.poses_io import read_cam_to_world, read_matrix
+from scrpriors.data.poses_io import read_cam_to_world, read_intrinsics, read_matrix
 from scrpriors.data.scene import DatasetError, DepthRegistration, DepthSource, Frame, Scene
 from scrpriors.geometry import Intrinsics, invert_pose
 
@@ -89,17 +89,13 @@ def read_flat_folder(folder: Path, kinect: bool) -> Scene:
     camera (as in the TSDF-fusion copy of RedKitchen); otherwise they describe the colour
     image and depth is already registered to it.
     """
-    k_values = read_matrix(folder / "camera-intrinsics.txt")
-    if k_values.size != 9:
-        raise DatasetError(f"{folder / 'camera-intrinsics.txt'}: expected a 3x3 matrix")
-    k = k_values.reshape(3, 3)
     colors = _color_files(folder)
     if not colors:
         raise DatasetError(f"{folder}: no frame-XXXXXX.color.png/jpg files found")
     frames = []
     for color in colors:
         width, height = image_size(color)
-        file_intrinsics = Intrinsics(*map(float, k[[0, 1, 0, 1], [0, 1, 2, 2]]), width, height)
+        file_intrinsics = read_intrinsics(folder / "camera-intrinsics.txt", width, height)
         if kinect:
             frames.append(_kinect_frame(color, color.name, file_intrinsics))
             continue

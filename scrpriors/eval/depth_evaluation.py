@@ -16,6 +16,7 @@ from scrpriors.eval.depth_metrics import MAX_DEPTH_M, MIN_DEPTH_M, depth_metrics
 from scrpriors.eval.scene_coordinates import camera_depth, measured_depth
 from scrpriors.localize.localizer import ScenePredictor
 from scrpriors.nets.encoder import OUTPUT_STRIDE
+from scrpriors.output_paths import check_new_folder
 
 
 def _write_depth_png(path: Path, depth_hw: np.ndarray) -> None:
@@ -38,6 +39,8 @@ def evaluate_depth(
         raise DatasetError(f"{scene.root}: evaluate-depth needs frames with measured depth")
     if any(frame.cam_to_world is None for frame in scene.frames):
         raise DatasetError(f"{scene.root}: evaluate-depth needs the frames' poses")
+    if depth_out:
+        check_new_folder(depth_out, "the depth maps")
     predictor = ScenePredictor(map_path, device=device)
     predicted, measured = [], []
     with atomic_folder(depth_out) if depth_out else contextlib.nullcontext() as folder:

@@ -26,6 +26,7 @@ from scrpriors.nets.image_input import (
     resize_to_short_side,
     to_gray,
 )
+from scrpriors.output_paths import check_output_file
 from scrpriors.runtime import inference_context, resolve_device
 from scrpriors.settings import setting
 
@@ -85,9 +86,8 @@ class ScenePredictor:
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
         """(N, 2) pixels, (N, 3) world coordinates, and the intrinsics of the resized image
         those pixels refer to."""
-        return predict_coordinates(
-            self.encoder, self.scene_map.head, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side
-        )
+        head, short_side = self.scene_map.head, self.scene_map.short_side
+        return predict_coordinates(self.encoder, head, frame.load_rgb(), frame.intrinsics, self.device, short_side)
 
 
 def predict_coordinates(
@@ -114,6 +114,8 @@ def localize_scene(
     map_path: Path, scene: Scene, config: LocalizeConfig, poses_out: Path | None = None
 ) -> LocalizationResult:
     """Estimate every query's pose; write ACE's pose file to `poses_out` if given."""
+    if poses_out is not None:
+        check_output_file(poses_out, "the pose file")
     predictor = ScenePredictor(map_path, config.encoder, config.device)
     results = []
     for frame in tqdm(scene.frames, desc="localize", unit="img", leave=False, disable=None):

@@ -13,7 +13,7 @@ import numpy as np
 import poselib
 
 from scrpriors.geometry import Intrinsics, invert_pose
-from scrpriors.settings import setting
+from scrpriors.settings import check_settings, setting
 
 SOLVERS = ("poselib", "dsac")
 
@@ -22,13 +22,18 @@ SOLVERS = ("poselib", "dsac")
 class RansacConfig:
     """Settings of the robust pose solver."""
 
-    solver: str = setting("poselib", "'poselib' (LO-RANSAC + bundle refinement) or 'dsac' (64 scored hypotheses)")
-    threshold_px: float = setting(10.0, "inlier threshold on the reprojection error, pixels")
-    max_iterations: int = setting(4_000, "poselib: RANSAC iteration cap (bounds time per query)")
-    min_iterations: int = setting(100, "poselib: iterations run even at a high inlier ratio")
-    hypotheses: int = setting(64, "dsac: number of pose hypotheses scored")
-    refinement_rounds: int = setting(100, "dsac: most rounds of inlier re-selection and PnP refinement")
-    seed: int = setting(0, "seed of the random minimal sets")
+    solver: str = setting(
+        "poselib", "'poselib' (LO-RANSAC + bundle refinement) or 'dsac' (64 scored hypotheses)", choices=SOLVERS
+    )
+    threshold_px: float = setting(10.0, "inlier threshold on the reprojection error, pixels", above=0)
+    max_iterations: int = setting(4_000, "poselib: RANSAC iteration cap (bounds time per query)", minimum=1)
+    min_iterations: int = setting(100, "poselib: iterations run even at a high inlier ratio", minimum=1)
+    hypotheses: int = setting(64, "dsac: number of pose hypotheses scored", minimum=1)
+    refinement_rounds: int = setting(100, "dsac: most rounds of inlier re-selection and PnP refinement", minimum=0)
+    seed: int = setting(0, "seed of the random minimal sets", minimum=0)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
 
 
 @dataclass(frozen=True)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from scrpriors.mapping.losses import LOSS_STRUCTURES
+from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.encoder import SHIPPED
-from scrpriors.settings import config_with_preset, setting
+from scrpriors.settings import check_order, check_settings, config_with_preset, setting
 
 DEFAULT_ENCODER = SHIPPED
 """Maps use the encoder weights shipped in the package unless told otherwise."""
@@ -19,28 +21,42 @@ class MappingConfig:
         DEFAULT_ENCODER,
         "'scrpriors' (shipped weights), an encoder weights file such as ACE's, 'random[:SEED]' or 'dense-sift'",
     )
-    prior: str = setting("none", "reconstruction prior (see `scrpriors map --help`)")
-    prior_weight: float | None = setting(None, "weight of the prior term; default: the paper's for that prior")
-    loss_structure: str = setting("auto", "'ace', 'probabilistic', or 'auto' (the paper's choice for the prior)")
+    prior: str = setting("none", "reconstruction prior (see `scrpriors map --help`)", choices=tuple(PRIORS))
+    prior_weight: float | None = setting(
+        None, "weight of the prior term; default: the paper's for that prior", minimum=0
+    )
+    loss_structure: str = setting(
+        "auto",
+        "'ace', 'probabilistic', or 'auto' (the paper's choice for the prior)",
+        choices=("auto", *LOSS_STRUCTURES),
+    )
     depth_prior: str | None = setting(None, "Laplace depth prior file from fit-depth-prior; overrides --laplace-mu/-b")
     diffusion_prior: str = setting("rooms", "diffusion prior for --prior diffusion: a shipped name or a file")
-    laplace_mu: float = setting(1.73, "location of the Laplace depth prior, metres")
-    laplace_b: float = setting(0.6, "scale of the Laplace depth prior, metres")
-    buffer_size: int = setting(8_000_000, "encoder features in the training buffer")
-    samples_per_image: int = setting(1024, "features drawn from each augmented image")
-    batch_size: int = setting(5120, "features per training iteration")
-    iterations: int = setting(25_000, "training iterations")
-    max_lr: float = setting(0.005, "peak learning rate of the one-cycle schedule")
-    aug_scale_min: float = setting(2 / 3, "smallest random image rescaling")
-    aug_scale_max: float = setting(3 / 2, "largest random image rescaling")
-    aug_rotation_deg: float = setting(15.0, "largest random in-plane rotation, degrees")
-    aug_brightness: float = setting(0.1, "brightness jitter (factor in 1 +- this)")
-    aug_contrast: float = setting(0.1, "contrast jitter (factor in 1 +- this)")
-    num_head_blocks: int = setting(1, "extra residual blocks in the head")
-    seed: int = setting(0, "seed of every random choice: same seed, same map")
+    laplace_mu: float = setting(1.73, "location of the Laplace depth prior, metres", above=0)
+    laplace_b: float = setting(0.6, "scale of the Laplace depth prior, metres", above=0)
+    buffer_size: int = setting(8_000_000, "encoder features in the training buffer", minimum=1)
+    samples_per_image: int = setting(1024, "features drawn from each augmented image", minimum=1)
+    batch_size: int = setting(5120, "features per training iteration", minimum=1)
+    iterations: int = setting(25_000, "training iterations", minimum=1)
+    max_lr: float = setting(0.005, "peak learning rate of the one-cycle schedule", above=0)
+    cycle_beta1: bool = setting(
+        True, "cycle AdamW's beta1 against the learning rate (PyTorch's one-cycle default; ACE keeps it at 0.9)"
+    )
+    aug_scale_min: float = setting(2 / 3, "smallest random image rescaling", above=0)
+    aug_scale_max: float = setting(3 / 2, "largest random image rescaling", above=0)
+    aug_rotation_deg: float = setting(15.0, "largest random in-plane rotation, degrees", minimum=0, maximum=180)
+    aug_brightness: float = setting(0.1, "brightness jitter (factor in 1 +- this)", minimum=0, maximum=0.9)
+    aug_contrast: float = setting(0.1, "contrast jitter (factor in 1 +- this)", minimum=0, maximum=0.9)
+    num_head_blocks: int = setting(1, "extra residual blocks in the head", minimum=0)
+    seed: int = setting(0, "seed of every random choice: same seed, same map", minimum=0)
     device: str = setting("auto", "'cpu', 'cuda', or 'auto' (CUDA when present)")
-    checkpoint_seconds: float = setting(60.0, "seconds between resumable checkpoints")
+    checkpoint_seconds: float = setting(60.0, "seconds between resumable checkpoints (0: every iteration)", minimum=0)
     preset: str = setting("paper", "the preset these settings started from")
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+        check_order(self, "aug_scale_min", "aug_scale_max")
+        check_order(self, "batch_size", "buffer_size")
 
 
 PRESETS: dict[str, dict] = {

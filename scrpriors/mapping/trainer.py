@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -25,10 +24,15 @@ from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
 from scrpriors.mapping.priors import PRIORS, Prior, build_prior
 from scrpriors.nets.encoder import EncoderIdentity, load_encoder
 from scrpriors.nets.head import Head
+from scrpriors.output_paths import check_output_file
 from scrpriors.priors.depth_prior import load_depth_prior
+from scrpriors.resumable import TrainingDiverged, WorkFolder
 from scrpriors.runtime import autocast, resolve_device
 
 logger = logging.getLogger(__name__)
+
+BUFFER, STATE = "buffer.pt", "state.pt"
+"""The work folder's files: the training buffer, written once, and the training state."""
 
 
 @dataclass
@@ -58,11 +62,29 @@ def _prior_and_structure(config: MappingConfig) -> tuple[Prior | None, str]:
     return prior, structure
 
 
+def _file_stamp(path: Path | None) -> list | None:
+    if path is None:
+        return None
+    stat = path.stat()
+    return [stat.st_size, stat.st_mtime_ns]
+
+
 def _fingerprint(scene: Scene, config: MappingConfig, encoder: EncoderIdentity) -> str:
-    """What an interrupted run must share to be resumed; the encoder by its weights, since
-    a name such as 'scrpriors' outlives a change of the shipped weights."""
+    """What an interrupted run must share to be resumed: the settings, each frame's pose and
+    intrinsics as read, its image and depth files by size and modification time (a fixed
+    pose or replaced image must not reuse the old buffer), and the encoder by its weights,
+    since a name such as 'scrpriors' outlives a change of the shipped weights."""
     settings = {k: v for k, v in asdict(config).items() if k not in ("checkpoint_seconds", "device")}
-    frames = [f.name for f in scene.frames]
+    frames = [
+        [
+            f.name,
+            None if f.cam_to_world is None else np.round(f.cam_to_world, 9).tolist(),
+            asdict(f.intrinsics),
+            _file_stamp(f.image_path),
+            _file_stamp(None if f.depth is None else f.depth.path),
+        ]
+        for f in scene.frames
+    ]
     payload = json.dumps({"config": settings, "frames": frames, "encoder": encoder.sha256}, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()
 
@@ -77,43 +99,17 @@ def _check_scene(scene: Scene, prior: Prior | None) -> None:
             f"{scene.root}: this prior needs depth maps, but {missing} has none; "
             "use an RGB-only prior (laplace-nll, laplace-wd) or add depth/"
         )
-
-
-class _Checkpoints:
-    """The work folder beside the map: the buffer once, the training state periodically."""
-
-    def __init__(self, map_path: Path, fingerprint: str) -> None:
-        self.folder = map_path.with_name(map_path.name + ".work")
-        self.fingerprint = fingerprint
-        stamp = self.folder / "fingerprint.txt"
-        if self.folder.exists() and (not stamp.is_file() or stamp.read_text() != fingerprint):
-            logger.warning("%s: left by a run with other settings; starting afresh", self.folder)
-            shutil.rmtree(self.folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(fingerprint)
-
-    @property
-    def buffer_path(self) -> Path:
-        return self.folder / "buffer.pt"
-
-    @property
-    def state_path(self) -> Path:
-        return self.folder / "state.pt"
-
-    def save_state(self, state: dict) -> None:
-        write_atomically(self.state_path, lambda tmp: torch.save(state, tmp))
-
-    def load_state(self) -> dict | None:
-        if not self.state_path.is_file():
-            return None
-        return torch.load(self.state_path, map_location="cpu", weights_only=False)
-
-    def remove(self) -> None:
-        shutil.rmtree(self.folder, ignore_errors=True)
+    if prior is not None and prior.needs_depth:
+        probes = [scene.frames[i] for i in np.linspace(0, len(scene) - 1, min(5, len(scene))).astype(int)]
+        if not any((frame.load_depth_m() > 0).any() for frame in probes):
+            raise DatasetError(
+                f"{scene.root}: the depth maps of {', '.join(f.name for f in probes)} hold no valid depth "
+                "(all 0); expected 16-bit PNGs in millimetres"
+            )
 
 
 def _buffer(
-    checkpoints: _Checkpoints,
+    work: WorkFolder,
     scene: Scene,
     config: MappingConfig,
     encoder: nn.Module,
@@ -121,13 +117,13 @@ def _buffer(
     device: torch.device,
 ) -> tuple[TrainingBuffer, float]:
     """The saved buffer of an interrupted run, or a new one; and the seconds spent building it."""
-    if checkpoints.buffer_path.is_file():
-        logger.info("resuming with the saved buffer in %s", checkpoints.folder)
-        return TrainingBuffer.load(checkpoints.buffer_path), 0.0
+    if work.path(BUFFER).is_file():
+        logger.info("resuming with the saved buffer in %s", work.folder)
+        return TrainingBuffer.load(work.path(BUFFER)), 0.0
     start = time.perf_counter()
     encoder = encoder.to(device, memory_format=torch.channels_last)
     buffer = build_buffer(scene, encoder, config, use_depth, device, np.random.default_rng(config.seed))
-    write_atomically(checkpoints.buffer_path, buffer.save)
+    write_atomically(work.path(BUFFER), buffer.save)
     return buffer, time.perf_counter() - start
 
 
@@ -140,23 +136,33 @@ class _Optimisation:
         self.head = head
         self.optimizer = torch.optim.AdamW(head.parameters(), lr=config.max_lr / 25)
         self.schedule = torch.optim.lr_scheduler.OneCycleLR(
-            self.optimizer, config.max_lr, total_steps=config.iterations
+            self.optimizer, config.max_lr, total_steps=config.iterations, cycle_momentum=config.cycle_beta1
         )
         self.scaler = torch.amp.GradScaler(enabled=device.type == "cuda")
 
     def step(self, loss: torch.Tensor) -> None:
+        """One optimizer step; the schedule advances only when the loss scaler did not skip
+        the step for infinite gradients (it then lowers its scale), as the optimizer did not move."""
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()
         self.scaler.step(self.optimizer)
+        scale = self.scaler.get_scale()
         self.scaler.update()
-        self.schedule.step()
+        if self.scaler.get_scale() >= scale:
+            self.schedule.step()
 
     def state(self, iteration: int) -> dict:
         return {"iteration": iteration} | {name: getattr(self, name).state_dict() for name in self.PARTS}
 
     def restore(self, state: dict) -> int:
+        """Continue from `state`, saved on this device or another: a CPU run's loss scaler is
+        disabled and saves nothing, so a CUDA run resumed from it starts a fresh scale, and a
+        CPU run ignores a CUDA run's scale."""
         for name in self.PARTS:
-            getattr(self, name).load_state_dict(state[name])
+            if name != "scaler":
+                getattr(self, name).load_state_dict(state[name])
+        if self.scaler.is_enabled() and state["scaler"]:
+            self.scaler.load_state_dict(state["scaler"])
         return state["iteration"]
 
 
@@ -183,6 +189,15 @@ def _batch(
     )
 
 
+def _check_finite(all_finite: torch.Tensor, iteration: int) -> None:
+    if not bool(all_finite):
+        raise TrainingDiverged(
+            f"mapping diverged: the loss became NaN or infinite in the 100 iterations before {iteration}. "
+            "No map was written and the last checkpoint, if any, is kept. "
+            "Try a lower --max-lr, a smaller --prior-weight, or another --seed."
+        )
+
+
 def _epoch_order(length: int, seed: int, epoch: int, device: torch.device) -> torch.Tensor:
     """The buffer's shuffle for one epoch, a function of (seed, epoch) alone so that a
     resumed run sees the batches an uninterrupted one would."""
@@ -192,21 +207,21 @@ def _epoch_order(length: int, seed: int, epoch: int, device: torch.device) -> to
 
 def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingResult:
     """Train a head on `scene` and write it to `map_path`; resume if a run was interrupted."""
-    map_path = Path(map_path)
+    map_path = check_output_file(map_path, "the map")
     prior, structure = _prior_and_structure(config)
     _check_scene(scene, prior)
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
     encoder, encoder_identity = load_encoder(config.encoder)
-    checkpoints = _Checkpoints(map_path, _fingerprint(scene, config, encoder_identity))
+    work = WorkFolder(map_path, _fingerprint(scene, config, encoder_identity))
     use_depth = prior is not None and prior.needs_depth
-    buffer, buffer_seconds = _buffer(checkpoints, scene, config, encoder, use_depth, device)
+    buffer, buffer_seconds = _buffer(work, scene, config, encoder, use_depth, device)
     buffer = buffer.to(device)
 
     centres = np.stack([frame.cam_to_world[:3, 3] for frame in scene.frames])
     head = Head(torch.from_numpy(centres.mean(0)).float(), config.num_head_blocks).to(device)
     optimisation = _Optimisation(head, config, device)
-    state = checkpoints.load_state()
+    state = work.load(STATE)
     iteration = resumed_from = optimisation.restore(state) if state is not None else 0
     if resumed_from:
         logger.info("resuming mapping at iteration %d of %d", iteration, config.iterations)
@@ -215,26 +230,38 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     order, order_epoch = None, -1
     last_checkpoint = train_start = time.perf_counter()
     loss_value = float("nan")
+    # Checked on the device every iteration, read every 100 and before anything is saved:
+    # reading it every iteration would wait on the GPU at each step.
+    all_finite = torch.ones((), dtype=torch.bool, device=device)
     progress = tqdm(total=config.iterations, initial=iteration, desc="mapping", unit="it", leave=False, disable=None)
-    while iteration < config.iterations:
-        epoch, position = divmod(iteration, batches_per_epoch)
-        if epoch != order_epoch:
-            order, order_epoch = _epoch_order(len(buffer), config.seed, epoch, device), epoch
-        index = order[position * config.batch_size : (position + 1) * config.batch_size]
-        loss = mapping_loss(_batch(buffer, index, head, device, iteration, config.iterations), structure, prior)
-        optimisation.step(loss)
-        iteration += 1
-        progress.update(1)
-        if iteration % 100 == 0:
-            loss_value = float(loss.detach())
-            progress.set_postfix(loss=f"{loss_value:.2f}")
-        if time.perf_counter() - last_checkpoint > config.checkpoint_seconds:
-            checkpoints.save_state(optimisation.state(iteration))
-            last_checkpoint = time.perf_counter()
+    try:
+        while iteration < config.iterations:
+            epoch, position = divmod(iteration, batches_per_epoch)
+            if epoch != order_epoch:
+                order, order_epoch = _epoch_order(len(buffer), config.seed, epoch, device), epoch
+            index = order[position * config.batch_size : (position + 1) * config.batch_size]
+            loss = mapping_loss(_batch(buffer, index, head, device, iteration, config.iterations), structure, prior)
+            all_finite &= torch.isfinite(loss.detach())
+            optimisation.step(loss)
+            iteration += 1
+            progress.update(1)
+            checkpoint_due = time.perf_counter() - last_checkpoint > config.checkpoint_seconds
+            if iteration % 100 == 0 or checkpoint_due or iteration == config.iterations:
+                _check_finite(all_finite, iteration)
+                loss_value = float(loss.detach())
+                progress.set_postfix(loss=f"{loss_value:.2f}")
+            if checkpoint_due:
+                work.save(STATE, optimisation.state(iteration))
+                last_checkpoint = time.perf_counter()
+    except KeyboardInterrupt:
+        if bool(all_finite):
+            work.save(STATE, optimisation.state(iteration))
+            logger.warning("interrupted at iteration %d; checkpoint saved in %s", iteration, work.folder)
+        raise
     progress.close()
     training_seconds = time.perf_counter() - train_start
     save_map(map_path, head.cpu(), encoder_identity, asdict(config))
-    checkpoints.remove()
+    work.remove()
     logger.info("map written to %s (%d iterations, %.0f s training)", map_path, iteration, training_seconds)
     return MappingResult(
         map_path,

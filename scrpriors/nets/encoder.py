@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -108,8 +109,9 @@ def load_encoder(source: str | Path) -> tuple[nn.Module, EncoderIdentity]:
 
         identity = hashlib.sha256(f"dense-sift {PATCH_SIZES}".encode()).hexdigest()
         return DenseSift().eval(), EncoderIdentity(source, identity)
-    if source.startswith("random"):
-        seed = int(source.partition(":")[2] or 0)
+    random_source = re.fullmatch(r"random(?::(\d+))?", source)
+    if random_source:
+        seed = int(random_source.group(1) or 0)
         encoder = random_encoder(seed)
         source = f"random:{seed}"
         logger.warning("using a randomly initialised encoder (%s): accuracy will be poor", source)
@@ -121,12 +123,18 @@ def load_encoder(source: str | Path) -> tuple[nn.Module, EncoderIdentity]:
                 "path to a state dict such as ace_encoder_pretrained.pt, dense-sift, or random[:SEED]"
             )
         encoder = Encoder()
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        expected = "expected an encoder state dict such as ace_encoder_pretrained.pt or pretrain-encoder's output"
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as error:
+            raise ValueError(f"{path}: not a torch weights file ({type(error).__name__}); {expected}") from error
         state = state.get("encoder", state) if isinstance(state, dict) else state
+        if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+            raise ValueError(f"{path}: holds no encoder weights (a map file?); {expected}")
         try:
             encoder.load_state_dict({k: v.float() for k, v in state.items()})
         except RuntimeError as error:
-            raise ValueError(f"{path}: not an ACE encoder state dict ({error})") from error
+            raise ValueError(f"{path}: not an ACE encoder state dict ({error}); {expected}") from error
         source = str(path)
     encoder.eval()
     return encoder, EncoderIdentity(source, weights_digest(encoder))

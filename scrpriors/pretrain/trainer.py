@@ -21,11 +21,18 @@ from scrpriors.data.synthetic.textures import PHOTOS
 from scrpriors.nets.encoder import OUTPUT_STRIDE, Encoder, random_encoder
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import normalise
+from scrpriors.output_paths import check_output_file
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.pretrain.losses import coordinate_loss, descriptor_loss, match_precision
 from scrpriors.pretrain.pairs import Pair, photo_pair, room_pair
 from scrpriors.pretrain.views import RoomViews, load_rooms
-from scrpriors.resumable import RunClock, restore_torch_rng, torch_rng_state, warmup_then_linear_decay
+from scrpriors.resumable import (
+    RunClock,
+    check_finite,
+    restore_torch_rng,
+    torch_rng_state,
+    warmup_then_linear_decay,
+)
 from scrpriors.runtime import autocast
 
 logger = logging.getLogger(__name__)
@@ -164,7 +171,7 @@ def _record(run: _Run, rooms: list[RoomViews], config: PretrainConfig) -> dict:
         "steps": run.step,
         "wall_time_hours": round(run.seconds / 3600, 3),
         "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
-        "torch": torch.__version__,
+        "torch": str(torch.__version__),
         "date": str(date.today()),
         "data": {
             "procedural_rooms": len(rooms),
@@ -191,6 +198,7 @@ def _save(run: _Run, out: Path, rooms: list[RoomViews], config: PretrainConfig) 
 def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) -> PretrainResult:
     """Train (or resume training) in `out`; writes checkpoint.pt, encoder.pt and encoder.json."""
     out = Path(out)
+    check_output_file(out / "checkpoint.pt", "the run's checkpoints")
     if config.width % OUTPUT_STRIDE or config.height % OUTPUT_STRIDE:
         raise ValueError(
             f"--width and --height must be multiples of {OUTPUT_STRIDE}, not {config.width}x{config.height}"
@@ -200,12 +208,14 @@ def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) ->
     held_out = load_rooms(out / "views", [seeds[-1] + 1 + i for i in range(config.validation_rooms)], config)
     validation = _validation_pairs(held_out, config)
     run = _Run(rooms, config)
-    checkpoint = out / "checkpoint.pt"
-    if checkpoint.is_file():
-        run.restore(torch.load(checkpoint, map_location="cpu", weights_only=False), checkpoint)
-        logger.info("resuming from step %d of %d (%s)", run.step, config.steps, checkpoint)
+    # On the device before restoring, so that the optimizer's saved moments follow the
+    # parameters there, whichever device the checkpoint was written on.
     run.encoder.to(device, memory_format=torch.channels_last)
     run.heads.to(device)
+    checkpoint = out / "checkpoint.pt"
+    if checkpoint.is_file():
+        run.restore(torch.load(checkpoint, map_location="cpu", weights_only=True), checkpoint)
+        logger.info("resuming from step %d of %d (%s)", run.step, config.steps, checkpoint)
     if not run.history:
         run.history.append({"step": 0, **_validate(run.encoder, validation, device)})
     clock = RunClock(run.seconds, config.checkpoint_minutes, config.max_minutes)
@@ -222,8 +232,10 @@ def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) ->
             pairs = [room_pair(rooms, run.rng, config.max_frame_gap) for _ in range(config.room_pairs)]
             pairs += [photo_pair(run.rng, size) for _ in range(config.photo_pairs)]
             descriptor, coordinate = _step_losses(run, pairs, device)
+            loss = descriptor + config.coordinate_weight * coordinate
+            check_finite(loss.item(), run.step, "pre-training", "a lower --lr or --head-lr, or another --seed")
             run.optimizer.zero_grad(set_to_none=True)
-            (descriptor + config.coordinate_weight * coordinate).backward()
+            loss.backward()
             run.optimizer.step()
             run.step += 1
             progress.update()

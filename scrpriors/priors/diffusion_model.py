@@ -38,7 +38,14 @@ def load_diffusion_model(source: str | Path) -> DiffusionModel:
         raise FileNotFoundError(
             f"{path}: diffusion prior not found; pass a file written by train-diffusion-prior or one of: {names}"
         )
-    payload = torch.load(path, map_location="cpu", weights_only=False)
+    try:
+        # weights_only: a downloaded prior file cannot run code when it is read.
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:
+        raise ValueError(
+            f"{path}: not a scrpriors diffusion prior, or one holding more than weights and plain values "
+            f"({type(error).__name__}); train one with train-diffusion-prior"
+        ) from error
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{path}: not a scrpriors diffusion prior (written by train-diffusion-prior)")
     model = PVCNN2(width=payload["width"], embed_dim=payload["embed_dim"])

@@ -17,11 +17,18 @@ from tqdm import tqdm
 from scrpriors.atomic import write_atomically
 from scrpriors.nets.diffusion import Diffusion
 from scrpriors.nets.pvcnn import PVCNN2
+from scrpriors.output_paths import check_output_file
 from scrpriors.priors.diffusion_model import save_diffusion_model
 from scrpriors.priors.point_clouds import find_point_clouds, load_centred, training_sample
-from scrpriors.resumable import RunClock, restore_torch_rng, torch_rng_state, warmup_then_linear_decay
+from scrpriors.resumable import (
+    RunClock,
+    check_finite,
+    restore_torch_rng,
+    torch_rng_state,
+    warmup_then_linear_decay,
+)
 from scrpriors.runtime import autocast
-from scrpriors.settings import setting
+from scrpriors.settings import check_settings, setting
 
 logger = logging.getLogger(__name__)
 
@@ -30,16 +37,19 @@ logger = logging.getLogger(__name__)
 class DiffusionTrainConfig:
     """How `train-diffusion-prior` trains."""
 
-    width: float = setting(0.5, "PVCNN2 channel width relative to the paper's (1.0: 27.6M parameters)")
-    steps: int = setting(20_000, "optimisation steps; the learning rate decays linearly to 0 at this step")
-    batch_size: int = setting(4, "point clouds per step (the paper: 16)")
-    points: int = setting(5120, "points per cloud")
-    lr: float = setting(2e-4, "peak learning rate (AdamW)")
-    warmup_steps: int = setting(1000, "steps of linear learning-rate warm-up")
-    grad_clip: float = setting(10.0, "gradient norm clipping")
-    checkpoint_minutes: float = setting(10.0, "minutes between checkpoints")
-    max_minutes: float | None = setting(None, "stop (after a checkpoint) once this many minutes have passed")
-    seed: int = setting(0, "seed of initialisation, sampling and augmentation")
+    width: float = setting(0.5, "PVCNN2 channel width relative to the paper's (1.0: 27.6M parameters)", above=0)
+    steps: int = setting(20_000, "optimisation steps; the learning rate decays linearly to 0 at this step", minimum=1)
+    batch_size: int = setting(4, "point clouds per step (the paper: 16)", minimum=1)
+    points: int = setting(5120, "points per cloud", minimum=16)
+    lr: float = setting(2e-4, "peak learning rate (AdamW)", above=0)
+    warmup_steps: int = setting(1000, "steps of linear learning-rate warm-up", minimum=1)
+    grad_clip: float = setting(10.0, "gradient norm clipping", above=0)
+    checkpoint_minutes: float = setting(10.0, "minutes between checkpoints", above=0)
+    max_minutes: float | None = setting(None, "stop (after a checkpoint) once this many minutes have passed", minimum=0)
+    seed: int = setting(0, "seed of initialisation, sampling and augmentation", minimum=0)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -64,7 +74,7 @@ def _record(sources: list[Path], config: DiffusionTrainConfig, state: dict) -> d
         "wall_time_hours": round(state["seconds"] / 3600, 3),
         "loss_last_100": float(np.mean(state["losses"][-100:])) if state["losses"] else None,
         "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
-        "torch": torch.__version__,
+        "torch": str(torch.__version__),
         "date": str(date.today()),
         "config": asdict(config),
     }
@@ -75,6 +85,7 @@ def train_diffusion_prior(
 ) -> DiffusionTrainResult:
     """Train (or resume) in `out`: checkpoint.pt, and prior.pt loadable by `--diffusion-prior`."""
     out = Path(out)
+    check_output_file(out / "checkpoint.pt", "the run's checkpoints")
     files = find_point_clouds(sources)
     rng = np.random.default_rng(config.seed)
     clouds = [load_centred(path, rng) for path in tqdm(files, desc="point clouds", unit="cloud", disable=None)]
@@ -86,7 +97,7 @@ def train_diffusion_prior(
     state = {"step": 0, "seconds": 0.0, "losses": []}
     checkpoint = out / "checkpoint.pt"
     if checkpoint.is_file():
-        saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
+        saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
         if saved["width"] != config.width:
             raise ValueError(f"{checkpoint}: trained with --width {saved['width']}; resume with the same width")
         model.load_state_dict(saved["model"])
@@ -123,12 +134,14 @@ def train_diffusion_prior(
             )
             with autocast(device):
                 loss = diffusion.loss(model, torch.from_numpy(batch).to(device))
+            loss_value = loss.item()
+            check_finite(loss_value, state["step"], "diffusion prior training", "a lower --lr or --grad-clip")
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
             optimizer.step()
             state["step"] += 1
-            state["losses"].append(loss.item())
+            state["losses"].append(loss_value)
             progress.update()
             if state["step"] % 50 == 0:
                 recent = float(np.mean(state["losses"][-50:]))

@@ -8,15 +8,17 @@ import numpy as np
 import torch
 
 from scrpriors.atomic import atomic_folder
-from scrpriors.export.ply import write_ply
 from scrpriors.eval.figures import point_cloud_gallery
+from scrpriors.export.ply import write_ply
 from scrpriors.nets.diffusion import POINT_SCALE, Diffusion
+from scrpriors.output_paths import check_new_folder
 from scrpriors.priors.diffusion_model import load_diffusion_model
 from scrpriors.runtime import autocast
 
 
 def sample_prior(prior: str, out: Path, count: int, points: int, seed: int, device: torch.device) -> Path:
     """Write OUT/sample-XX.ply (metres) and OUT/samples.png; returns the picture's path."""
+    check_new_folder(out, "the samples")
     loaded = load_diffusion_model(prior)
     model = loaded.model.to(device)
     generator = torch.Generator(device=device).manual_seed(seed)

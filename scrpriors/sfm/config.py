@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.encoder import SHIPPED
-from scrpriors.settings import config_with_preset, setting
+from scrpriors.settings import check_order, check_settings, config_with_preset, setting
 
 SEEDS_WITHOUT_DEPTH = ("laplace", "far")
 """Depth-free seeding: 'laplace' pulls the seed image's coordinates to the Laplace depth
@@ -20,42 +21,62 @@ class ReconstructConfig:
     """How `reconstruct` recovers poses, focal length and a map from unposed images."""
 
     encoder: str = setting(SHIPPED, "'scrpriors' (shipped weights), an encoder weights file such as ACE's")
-    prior: str = setting("none", "reconstruction prior applied in every round (see `scrpriors map --help`)")
-    prior_weight: float | None = setting(None, "weight of the prior term; default: the paper's ACE0 weight")
-    laplace_mu: float = setting(1.73, "location of the Laplace depth prior, metres")
-    laplace_b: float = setting(0.6, "scale of the Laplace depth prior, metres")
+    prior: str = setting(
+        "none", "reconstruction prior applied in every round (see `scrpriors map --help`)", choices=tuple(PRIORS)
+    )
+    prior_weight: float | None = setting(None, "weight of the prior term; default: the paper's ACE0 weight", minimum=0)
+    laplace_mu: float = setting(1.73, "location of the Laplace depth prior, metres", above=0)
+    laplace_b: float = setting(0.6, "scale of the Laplace depth prior, metres", above=0)
     diffusion_prior: str = setting("rooms", "diffusion prior for --prior diffusion: a shipped name or a file")
-    focal: float | None = setting(None, "focal length in pixels of the original images; default: the scene's "
-                                  "calibration, else 0.7 x the image diagonal")
+    focal: float | None = setting(
+        None,
+        "focal length in pixels of the original images; default: the scene's "
+        "calibration, else 0.7 x the image diagonal",
+        above=0,
+    )
     refine_focal: bool | None = setting(None, "refine the focal length while mapping; default: only when not given")
     refine_poses: bool = setting(True, "refine the poses of the mapped images while mapping (ACE0's MLP)")
     seed_without_depth: str = setting(
-        "laplace", "seeding without depth: 'laplace' (target at the prior's location) or 'far' (ACE's 10 m)"
+        "laplace",
+        "seeding without depth: 'laplace' (target at the prior's location) or 'far' (ACE's 10 m)",
+        choices=SEEDS_WITHOUT_DEPTH,
     )
-    seed_candidates: int = setting(5, "candidate seed images, each mapped alone and scored")
-    seed_scoring_images: int = setting(1000, "images registered to score a seed candidate")
-    seed_iterations: int = setting(10_000, "most iterations to map a seed image")
-    augmented_passes: int = setting(10, "augmented views of each image in the feature buffer")
-    samples_per_image: int = setting(1024, "features drawn from each augmented view")
-    batch_size: int = setting(5120, "features per training iteration")
-    round_iterations: int = setting(25_000, "most iterations of a mapping round")
-    warmup_iterations: int = setting(1000, "iterations of the learning-rate warm-up of a round")
-    cooldown_iterations: int = setting(5000, "iterations of the learning-rate cool-down of a round")
-    cooldown_inlier_ratio: float = setting(0.7, "the cool-down starts once the worst of the last 100 batches "
-                                           "has this fraction of predictions within 10 px")
-    min_lr: float = setting(5e-4, "learning rate at the start of the warm-up and the end of the cool-down")
-    max_lr: float = setting(3e-3, "learning rate between warm-up and cool-down")
-    refinement_lr: float = setting(1e-3, "learning rate of the pose and focal refinement")
-    registration_confidence: int = setting(500, "inliers (10 px) that make an image registered and mapped")
-    registration_iterations: int = setting(2000, "most RANSAC iterations to register an image")
-    max_rounds: int = setting(100, "most mapping rounds")
-    final_iterations: int = setting(25_000, "iterations of the final refit of a fresh head on all registered images")
-    final_max_lr: float = setting(0.005, "peak learning rate of the final refit's one-cycle schedule")
-    final_pose_wait: int = setting(5000, "iterations of the final refit before poses are refined")
-    point_cloud_error_px: float = setting(5.0, "reprojection error below which a prediction joins the point cloud")
-    seed: int = setting(0, "seed of every random choice: same seed, same reconstruction")
+    seed_candidates: int = setting(5, "candidate seed images, each mapped alone and scored", minimum=1)
+    seed_scoring_images: int = setting(1000, "images registered to score a seed candidate", minimum=1)
+    seed_iterations: int = setting(10_000, "most iterations to map a seed image", minimum=1)
+    augmented_passes: int = setting(10, "augmented views of each image in the feature buffer", minimum=1)
+    samples_per_image: int = setting(1024, "features drawn from each augmented view", minimum=1)
+    batch_size: int = setting(5120, "features per training iteration", minimum=1)
+    round_iterations: int = setting(25_000, "most iterations of a mapping round", minimum=1)
+    warmup_iterations: int = setting(1000, "iterations of the learning-rate warm-up of a round", minimum=0)
+    cooldown_iterations: int = setting(5000, "iterations of the learning-rate cool-down of a round", minimum=1)
+    cooldown_inlier_ratio: float = setting(
+        0.7,
+        "the cool-down starts once the worst of the last 100 batches has this fraction of predictions within 10 px",
+        minimum=0,
+        maximum=1,
+    )
+    min_lr: float = setting(5e-4, "learning rate at the start of the warm-up and the end of the cool-down", above=0)
+    max_lr: float = setting(3e-3, "learning rate between warm-up and cool-down", above=0)
+    refinement_lr: float = setting(1e-3, "learning rate of the pose and focal refinement", above=0)
+    registration_confidence: int = setting(500, "inliers (10 px) that make an image registered and mapped", minimum=0)
+    registration_iterations: int = setting(2000, "most RANSAC iterations to register an image", minimum=1)
+    max_rounds: int = setting(100, "most mapping rounds", minimum=1)
+    final_iterations: int = setting(
+        25_000, "iterations of the final refit of a fresh head on all registered images", minimum=1
+    )
+    final_max_lr: float = setting(0.005, "peak learning rate of the final refit's one-cycle schedule", above=0)
+    final_pose_wait: int = setting(5000, "iterations of the final refit before poses are refined", minimum=0)
+    point_cloud_error_px: float = setting(
+        5.0, "reprojection error below which a prediction joins the point cloud", above=0
+    )
+    seed: int = setting(0, "seed of every random choice: same seed, same reconstruction", minimum=0)
     device: str = setting("auto", "'cpu', 'cuda', or 'auto' (CUDA when present)")
     preset: str = setting("paper", "the preset these settings started from")
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+        check_order(self, "min_lr", "max_lr")
 
 
 PRESETS: dict[str, dict] = {

@@ -7,9 +7,8 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import cv2
-
 from scrpriors.data.image_folder import initial_intrinsics
+from scrpriors.data.images import check_readable
 from scrpriors.data.scene import DatasetError, DepthSource, Frame, Scene
 from scrpriors.geometry import Intrinsics
 
@@ -67,8 +66,10 @@ def _check_images(frames: tuple[Frame, ...]) -> None:
                 f"{frame.image_path}: {size[0]}x{size[1]}, but {frames[0].name} is {first.width}x{first.height}; "
                 "reconstruction shares one camera, so resize the images to one size first"
             )
-        if cv2.imread(str(frame.image_path), cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
-            raise DatasetError(f"{frame.image_path}: not a readable image; remove or replace it")
+        try:
+            check_readable(frame.image_path)
+        except FileNotFoundError as error:
+            raise DatasetError(f"{error}; remove or replace it") from error
 
 
 def prepare_input(

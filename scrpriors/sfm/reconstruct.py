@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -19,15 +18,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from scrpriors.atomic import write_atomically
 from scrpriors.data.scene import DatasetError
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.mapping.priors import PRIORS, Prior, build_prior
 from scrpriors.nets.encoder import load_encoder
 from scrpriors.nets.head import Head
+from scrpriors.output_paths import check_new_folder
+from scrpriors.resumable import WorkFolder
 from scrpriors.runtime import resolve_device
-from scrpriors.sfm.config import ACE0_PRIOR_WEIGHTS, SEEDS_WITHOUT_DEPTH, ReconstructConfig
+from scrpriors.sfm.config import ACE0_PRIOR_WEIGHTS, ReconstructConfig
 from scrpriors.sfm.features import MEASURED, FeatureCache, build_feature_cache
 from scrpriors.sfm.inputs import ReconstructionInput
 from scrpriors.sfm.outputs import write_outputs
@@ -37,6 +37,9 @@ from scrpriors.sfm.seeding import ROUND_TAU, choose_seed
 from scrpriors.sfm.training import TrainingPlan, train_head
 
 logger = logging.getLogger(__name__)
+
+STATE = "state.pt"
+"""The work folder's state after the last finished stage."""
 
 STOP_RATE = 0.99
 MIN_GAIN = 0.01
@@ -113,34 +116,6 @@ class _State:
         )
 
 
-class _WorkFolder:
-    """OUT.work beside the output: the state after the last finished stage."""
-
-    def __init__(self, out: Path, fingerprint: str) -> None:
-        self.folder = out.with_name(out.name + ".work")
-        stamp = self.folder / "fingerprint.txt"
-        if self.folder.exists() and (not stamp.is_file() or stamp.read_text() != fingerprint):
-            logger.warning("%s: left by a run with other inputs or settings; starting afresh", self.folder)
-            shutil.rmtree(self.folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(fingerprint)
-
-    @property
-    def state_path(self) -> Path:
-        return self.folder / "state.pt"
-
-    def save(self, state: _State) -> None:
-        write_atomically(self.state_path, lambda tmp: torch.save(state.to_payload(), tmp))
-
-    def load(self) -> _State | None:
-        if not self.state_path.is_file():
-            return None
-        return _State.from_payload(torch.load(self.state_path, map_location="cpu", weights_only=True))
-
-    def remove(self) -> None:
-        shutil.rmtree(self.folder, ignore_errors=True)
-
-
 def _fingerprint(inputs: ReconstructionInput, config: ReconstructConfig, encoder_sha: str) -> str:
     settings = {k: v for k, v in asdict(config).items() if k != "device"}
     files = []
@@ -161,19 +136,11 @@ def _prior(config: ReconstructConfig) -> tuple[Prior | None, str]:
 
 
 def _check(inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior | None, out: Path) -> None:
-    if out.exists():
-        raise FileExistsError(f"{out}: already exists; choose a new output folder")
+    check_new_folder(out, "the reconstruction")
     if prior is not None and prior.needs_depth and not inputs.has_depth:
         raise DatasetError(
             f"--prior {config.prior} needs a depth map for every image: give --depth DIR or a scene with depth/"
         )
-    if config.seed_without_depth not in SEEDS_WITHOUT_DEPTH:
-        choices = " or ".join(SEEDS_WITHOUT_DEPTH)
-        raise ValueError(f"--seed-without-depth {config.seed_without_depth!r}: choose {choices}")
-    for name in ("seed_candidates", "seed_iterations", "round_iterations", "final_iterations", "batch_size",
-                 "augmented_passes", "samples_per_image", "max_rounds"):
-        if getattr(config, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} {getattr(config, name)}: must be at least 1")
 
 
 class _Reconstruction:
@@ -295,20 +262,21 @@ def reconstruct(
     _check(inputs, config, prior, out)
     device = resolve_device(config.device)
     encoder, identity = load_encoder(config.encoder)
-    work = _WorkFolder(out, _fingerprint(inputs, config, identity.sha256))
+    work = WorkFolder(out, _fingerprint(inputs, config, identity.sha256))
     start = time.perf_counter()
     cache = build_feature_cache(inputs, encoder, MappingConfig(), config.augmented_passes,
                                 config.samples_per_image, device, config.seed)
     run = _Reconstruction(inputs, config, prior, structure, encoder, device, cache)
-    state = work.load()
-    if state is None:
+    saved = work.load(STATE)
+    if saved is None:
         state = _seed_state(run, start)
-        work.save(state)
+        work.save(STATE, state.to_payload())
     else:
+        state = _State.from_payload(saved)
         logger.info("resuming after round %d (%d images registered)", state.round, state.history[-1].registered)
     while not state.finished:
         state = _mapping_round(run, state)
-        work.save(state)
+        work.save(STATE, state.to_payload())
     final_start = time.perf_counter()
     if run.registered(state):
         head, focal_factor, registration, iterations = _final_refit(run, state)

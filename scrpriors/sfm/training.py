@@ -14,6 +14,7 @@ from scrpriors.mapping.batch import ScrBatch, make_batch
 from scrpriors.mapping.losses import mapping_loss
 from scrpriors.mapping.priors import Prior
 from scrpriors.nets.head import Head
+from scrpriors.resumable import check_finite
 from scrpriors.runtime import autocast
 from scrpriors.sfm.features import FeatureCache
 from scrpriors.sfm.refinement import FocalRefiner, PoseRefiner
@@ -135,6 +136,8 @@ def train_head(head: Head, cache: FeatureCache, plan: TrainingPlan, device: torc
             coords_b3.float(), world_to_cam_b34, cam_to_world_b34, k_b33, pixels_n2[index], depth_b, iteration, total
         )
         loss = mapping_loss(batch, plan.structure, plan.prior, plan.tau)
+        advice = "a lower --max-lr or --refinement-lr, or a smaller --prior-weight"
+        check_finite(float(loss.detach()), iteration, f"reconstruction ({plan.desc})", advice)
         for optimizer in (head_optimizer, pose_optimizer, focal_optimizer):
             optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()

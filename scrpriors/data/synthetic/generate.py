@@ -15,11 +15,11 @@ from scrpriors.data.ace_format import make_split_folders, write_frame_geometry
 from scrpriors.data.images import write_depth_mm
 from scrpriors.data.synthetic.pointcloud import sample_point_cloud
 from scrpriors.data.synthetic.renderer import Renderer
-from scrpriors.data.synthetic.rooms import generate_room
-from scrpriors.data.synthetic.trajectory import camera_path
+from scrpriors.data.synthetic.rooms import LAYOUTS, VARIANTS, generate_room
+from scrpriors.data.synthetic.trajectory import GAZES, camera_path
 from scrpriors.export.ply import write_ply
 from scrpriors.geometry import Intrinsics
-from scrpriors.settings import setting
+from scrpriors.settings import check_settings, option_name, setting
 
 logger = logging.getLogger(__name__)
 
@@ -28,15 +28,25 @@ logger = logging.getLogger(__name__)
 class SynthConfig:
     """What `synth` renders for each scene."""
 
-    width: int = setting(320, "image width, pixels (320x240 or 640x480)")
-    height: int = setting(240, "image height, pixels")
-    focal_ratio: float = setting(0.82, "focal length as a fraction of the width (0.82: Kinect-like)")
-    mapping_frames: int = setting(200, "frames of the mapping trajectory (train/); 0 for the point cloud only")
-    query_frames: int = setting(100, "frames of the separate query trajectory (test/); 0 for none")
-    layout: str | None = setting(None, "rectangle, l-shape or two-rooms; default: random per scene")
-    variant: str = setting("textured", "textured, textureless or repeated")
-    gaze: str = setting("around", "camera gaze: 'around' (about the walking direction) or 'inward' (across the room)")
-    points: int = setting(200_000, "points sampled from the surfaces for point-cloud priors")
+    width: int = setting(320, "image width, pixels (320x240 or 640x480)", minimum=16)
+    height: int = setting(240, "image height, pixels", minimum=16)
+    focal_ratio: float = setting(0.82, "focal length as a fraction of the width (0.82: Kinect-like)", above=0)
+    mapping_frames: int = setting(
+        200, "frames of the mapping trajectory (train/); 0 for the point cloud only", minimum=0
+    )
+    query_frames: int = setting(100, "frames of the separate query trajectory (test/); 0 for none", minimum=0)
+    layout: str | None = setting(None, "rectangle, l-shape or two-rooms; default: random per scene", choices=LAYOUTS)
+    variant: str = setting("textured", "textured, textureless or repeated", choices=VARIANTS)
+    gaze: str = setting(
+        "around", "camera gaze: 'around' (about the walking direction) or 'inward' (across the room)", choices=GAZES
+    )
+    points: int = setting(200_000, "points sampled from the surfaces for point-cloud priors", minimum=1)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+        for name in ("mapping_frames", "query_frames"):
+            if getattr(self, name) == 1:
+                raise ValueError(f"{option_name(name)} must be 0 or at least 2 (a camera path has two ends); got 1")
 
     @property
     def intrinsics(self) -> Intrinsics:
