@@ -89,8 +89,8 @@ def restore_torch_rng(state: dict) -> None:
 
 
 class TrainingDiverged(RuntimeError):
-    """The loss became NaN or infinite: the run stops before the step that would spread it
-    into the weights, keeps its last checkpoint, and writes no model from this state."""
+    """The loss became NaN or infinite: the run stops, keeps its last checkpoint (written
+    while the loss was finite), and writes no model from this state."""
 
 
 def check_finite(loss: float, step: int, what: str, advice: str) -> None:
