@@ -36,6 +36,23 @@ def _head_state(path):
     return load_map(path).head.state_dict()
 
 
+def _interrupt_mapping(monkeypatch, scene, map_path, config, at_call):
+    """Run `map_scene` until Ctrl-C arrives at the `at_call`-th loss, then restore the loss."""
+    real_loss = trainer.mapping_loss
+    calls = {"count": 0}
+
+    def interrupted_loss(*args):
+        calls["count"] += 1
+        if calls["count"] == at_call:
+            raise KeyboardInterrupt
+        return real_loss(*args)
+
+    monkeypatch.setattr(trainer, "mapping_loss", interrupted_loss)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.map_scene(scene, map_path, config)
+    monkeypatch.setattr(trainer, "mapping_loss", real_loss)
+
+
 def test_same_seed_same_map_and_resume_after_interruption(kitchen_frames, tmp_path, monkeypatch):
     scene = kitchen_frames.subset([0, 1, 2])
     config = config_from_preset("cpu", **TINY)
@@ -44,20 +61,8 @@ def test_same_seed_same_map_and_resume_after_interruption(kitchen_frames, tmp_pa
     for key, value in _head_state(reference).items():
         assert torch.equal(value, _head_state(again)[key]), key
 
-    calls = {"count": 0}
-    real_loss = trainer.mapping_loss
-
-    def interrupted_loss(*args):
-        calls["count"] += 1
-        if calls["count"] == 25:
-            raise KeyboardInterrupt
-        return real_loss(*args)
-
-    monkeypatch.setattr(trainer, "mapping_loss", interrupted_loss)
-    with pytest.raises(KeyboardInterrupt):
-        trainer.map_scene(scene, tmp_path / "c.pt", config)
+    _interrupt_mapping(monkeypatch, scene, tmp_path / "c.pt", config, at_call=25)
     assert not (tmp_path / "c.pt").exists(), "no map may be written by an interrupted run"
-    monkeypatch.setattr(trainer, "mapping_loss", real_loss)
     resumed = trainer.map_scene(scene, tmp_path / "c.pt", config)
     assert resumed.resumed_from == 24 and resumed.buffer_seconds == 0.0
     for key, value in _head_state(reference).items():
@@ -149,19 +154,7 @@ def test_nan_loss_stops_mapping_keeps_the_last_checkpoint_and_writes_no_map(kitc
 def test_ctrl_c_saves_a_checkpoint_that_the_next_run_resumes(kitchen_frames, tmp_path, monkeypatch):
     scene = kitchen_frames.subset([0, 1])
     config = config_from_preset("cpu", **{**TINY, "checkpoint_seconds": 1e9})
-    real_loss = trainer.mapping_loss
-    calls = {"count": 0}
-
-    def interrupted_loss(*args):
-        calls["count"] += 1
-        if calls["count"] == 31:
-            raise KeyboardInterrupt
-        return real_loss(*args)
-
-    monkeypatch.setattr(trainer, "mapping_loss", interrupted_loss)
-    with pytest.raises(KeyboardInterrupt):
-        trainer.map_scene(scene, tmp_path / "m.pt", config)
-    monkeypatch.setattr(trainer, "mapping_loss", real_loss)
+    _interrupt_mapping(monkeypatch, scene, tmp_path / "m.pt", config, at_call=31)
     assert trainer.map_scene(scene, tmp_path / "m.pt", config).resumed_from == 30
 
 
@@ -170,14 +163,11 @@ def test_a_changed_pose_file_is_not_resumed_with_the_old_buffer(kitchen_frames, 
 
     split = write_ace_split(kitchen_frames.subset([0, 1]), tmp_path / "split")
     config = config_from_preset("cpu", **TINY)
-    monkeypatch.setattr(trainer, "mapping_loss", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
-    with pytest.raises(KeyboardInterrupt):
-        trainer.map_scene(load_scene(split), tmp_path / "m.pt", config)
+    _interrupt_mapping(monkeypatch, load_scene(split), tmp_path / "m.pt", config, at_call=1)
     pose = sorted((split / "poses").iterdir())[0]
     matrix = np.loadtxt(pose)
     matrix[0, 3] += 0.05
     np.savetxt(pose, matrix)
-    monkeypatch.undo()
     result = trainer.map_scene(load_scene(split), tmp_path / "m.pt", config)
     assert result.resumed_from == 0 and result.buffer_seconds > 0
 
