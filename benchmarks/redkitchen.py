@@ -6,10 +6,11 @@ folder format (depth registered to RGB), as a user would prepare them. Rows of e
 runs (other priors or encoders) are kept in OUT/results.json and printed with the new ones.
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
-        [--encoder random:0 | dense-sift | FILE] [--iterations N] [--fixed-beta1]
+        [--encoder random:0 | dense-sift | FILE] [--iterations N] [--cycle-beta1]
 
---fixed-beta1 keeps AdamW's beta1 at 0.9 (ACE) instead of cycling it with the one-cycle
-learning rate (PyTorch's default, the package default until measured otherwise).
+AdamW's beta1 stays at 0.9 (ACE's choice, the package default since it measured 83.4 % against
+82.0 %); --cycle-beta1 cycles it against the one-cycle learning rate (PyTorch's default).
+Rows from before the beta1 column were cycled.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def main() -> None:
     parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
     parser.add_argument("--solvers", nargs="+", default=["poselib"], choices=["poselib", "dsac"])
-    parser.add_argument("--fixed-beta1", action="store_true", help="do not cycle AdamW's beta1 (ACE's choice)")
+    parser.add_argument("--cycle-beta1", action="store_true", help="cycle AdamW's beta1 (PyTorch's one-cycle default)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     mapping_folder, query_folder = prepare(args.out)
@@ -68,10 +69,10 @@ def main() -> None:
     rows = []
     for prior in args.priors:
         overrides = {"prior": prior, "encoder": args.encoder, "iterations": args.iterations}
-        config = config_from_preset(args.preset, **overrides, cycle_beta1=not args.fixed_beta1)
+        config = config_from_preset(args.preset, **overrides, cycle_beta1=args.cycle_beta1)
         encoder_stem = Path(config.encoder).stem.replace(":", "")
         beta1 = "cycled" if config.cycle_beta1 else "fixed"
-        suffix = "" if config.cycle_beta1 else ".fixed-beta1"
+        suffix = ".cycled-beta1" if config.cycle_beta1 else ""
         map_path = args.out / f"{prior}.{encoder_stem}.{config.iterations}{suffix}.map.pt"
         start = time.perf_counter()
         result = map_scene(mapping_scene, map_path, config)

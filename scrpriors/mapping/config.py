@@ -40,7 +40,7 @@ class MappingConfig:
     iterations: int = setting(25_000, "training iterations", minimum=1)
     max_lr: float = setting(0.005, "peak learning rate of the one-cycle schedule", above=0)
     cycle_beta1: bool = setting(
-        True, "cycle AdamW's beta1 against the learning rate (PyTorch's one-cycle default; ACE keeps it at 0.9)"
+        False, "cycle AdamW's beta1 against the learning rate (PyTorch's one-cycle default; ACE keeps it at 0.9)"
     )
     aug_scale_min: float = setting(2 / 3, "smallest random image rescaling", above=0)
     aug_scale_max: float = setting(3 / 2, "largest random image rescaling", above=0)
