@@ -1,4 +1,4 @@
-"""`demo`: a procedural room mapped with and without a prior, relocalized, reported."""
+"""`demo`: a procedural room mapped from few views with and without a prior, relocalized, reported."""
 
 from __future__ import annotations
 
@@ -35,12 +35,16 @@ class DemoConfig:
     """What `demo` generates, maps and reports."""
 
     seed: int = setting(0, "room to generate (the fixed default makes the demo reproducible)", minimum=0)
-    mapping_frames: int = setting(150, "frames of the mapping trajectory", minimum=2)
+    mapping_frames: int = setting(
+        15, "frames of the mapping trajectory, spread over one loop (few: the case priors are for)", minimum=2
+    )
     query_frames: int = setting(60, "frames of the query trajectory", minimum=1)
     prior: str = setting(
-        "laplace-wd", "prior of the second map (the first has none)", choices=tuple(p for p in PRIORS if p != "none")
+        "rgbd-laplace",
+        "prior of the second map (the first has none); RGB-D priors use the rendered depth",
+        choices=tuple(p for p in PRIORS if p != "none"),
     )
-    iterations: int = setting(3000, "mapping iterations per map", minimum=1)
+    iterations: int = setting(2500, "mapping iterations per map", minimum=1)
     buffer_size: int = setting(256_000, "training buffer features per map", minimum=1)
 
     def __post_init__(self) -> None:
@@ -53,8 +57,11 @@ class MethodRun:
     map_path: Path
     map_seconds: float
     located: LocalizationResult
-    depth: dict[str, float]
-    """Depth error of the map's predictions in the query frames (evaluate-depth's metrics)."""
+    mapping_depth: dict[str, float]
+    """Depth error of the map's predictions in the frames it was made from (evaluate-depth's
+    metrics): where too few views leave depth along each ray free and a prior constrains it."""
+    query_depth: dict[str, float]
+    """The same in the query frames."""
 
 
 def _map_and_localize(
@@ -72,7 +79,9 @@ def _map_and_localize(
         write_text_atomically(timing, f"{time.perf_counter() - start:.1f}\n")
     seconds = float(timing.read_text()) if timing.is_file() else float("nan")
     located = localize_scene(map_path, queries, LocalizeConfig(), out / "poses" / f"{prior}.txt")
-    return MethodRun(name, map_path, seconds, located, evaluate_depth(map_path, queries))
+    return MethodRun(
+        name, map_path, seconds, located, evaluate_depth(map_path, mapping), evaluate_depth(map_path, queries)
+    )
 
 
 def _cloud(predictor: ScenePredictor, frames) -> tuple[np.ndarray, np.ndarray]:
@@ -90,26 +99,27 @@ def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str],
     lines = [
         "# scrpriors demo",
         "",
-        f"A procedural room (seed {config.seed}, `{scene_folder.name}/scene.txt`), {config.mapping_frames} mapping "
-        f"and {config.query_frames} query frames at {DEMO_SCENE.width}x{DEMO_SCENE.height} on separate "
-        f"trajectories, mapped with the `cpu` preset at "
+        f"A procedural room (seed {config.seed}, `{scene_folder.name}/scene.txt`) seen from few views: "
+        f"{config.mapping_frames} mapping frames spread over one loop round it and {config.query_frames} query "
+        f"frames on another, at {DEMO_SCENE.width}x{DEMO_SCENE.height}, mapped with the `cpu` preset at "
         f"{config.iterations} iterations, relocalized with RANSAC + PnP at 10 px.",
         "",
-        "| map | " + " | ".join(labels) + " | median cm / deg | depth Abs Rel | depth Sq Rel | mapping s "
-        "| reloc ms/frame |",
+        "| map | " + " | ".join(labels) + " | median cm / deg | mapping-frame depth Abs Rel / Sq Rel "
+        "| query depth Abs Rel / Sq Rel | mapping s | reloc ms/frame |",
         "|---" * (len(labels) + 6) + "|",
     ]
     for run in runs:
         s = run.located.summary
         cells = [f"{s.percent_within[label]:.1f}" for label in labels]
         cells += [f"{100 * s.median_translation_m:.1f} / {s.median_rotation_deg:.2f}"]
-        cells += [f"{run.depth['abs_rel']:.3f}", f"{run.depth['sq_rel']:.3f}"]
+        cells += [f"{d['abs_rel']:.3f} / {d['sq_rel']:.3f}" for d in (run.mapping_depth, run.query_depth)]
         cells += [f"{run.map_seconds:.0f}", f"{run.located.ms_per_frame:.0f}"]
         lines.append(f"| {run.name} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "Mapping seconds include building the training buffer. Depth: the camera depth of each map's scene "
-        "coordinates in the query frames against the rendered depth (`scrpriors evaluate-depth`).",
+        "coordinates against the rendered depth (`scrpriors evaluate-depth`), in the frames the map was made "
+        "from and in the query frames; the depth figure shows the first mapping frame.",
         "",
     ]
     lines += [f"![{name}]({name})" for name in figure_names]
@@ -144,7 +154,7 @@ def run_demo(out: Path, config: DemoConfig) -> Path:
     predictors = {r.name: ScenePredictor(r.map_path) for r in runs}
     sample = mapping.frames[:: max(len(mapping) // 15, 1)]
     figures.point_cloud_errors(out / figure_names[2], {n: _cloud(p, sample) for n, p in predictors.items()})
-    frame = queries.frames[0]
+    frame = mapping.frames[0]
     depths = {"measured depth": frame.load_depth_m()}
     for name, predictor in predictors.items():
         pixels, coords, intrinsics = predictor.predict(frame)
