@@ -12,7 +12,8 @@ def test_demo_writes_its_report(tmp_path, capsys, caplog):
     printed = capsys.readouterr().out
     assert f"report written to {out / 'summary.md'}" in printed
     summary = (out / "summary.md").read_text()
-    assert "| no prior |" in summary and "| rgbd-laplace |" in summary and "mapping-frame depth Abs Rel / Sq Rel" in summary
+    assert "| no prior |" in summary and "| rgbd-laplace |" in summary
+    assert "mapping-frame depth Abs Rel / Sq Rel" in summary and "query depth Abs Rel / Sq Rel" in summary
     for name in ("error_cdf.png", "trajectories.png", "point_clouds.png", "frame_depth.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
         assert f"]({name})" in summary

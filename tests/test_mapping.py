@@ -32,6 +32,17 @@ def test_map_localizes_its_own_frames(kitchen_frames, tmp_path):
     assert all(len(line.split()) == 11 for line in lines)
 
 
+def test_map_localizes_frames_it_was_not_made_from(data_dir, tmp_path):
+    """Queries a third of a second from the nearest mapping frame, never seen in mapping."""
+    frames = load_scene(data_dir / "7scenes-redkitchen", frames="every:10").subset(list(range(16)))
+    mapping, queries = frames.subset(list(range(0, 16, 2))), frames.subset(list(range(1, 16, 2)))
+    config = config_from_preset("cpu", buffer_size=16384, batch_size=2048, iterations=1200)
+    result = trainer.map_scene(mapping, tmp_path / "kitchen.map.pt", config)
+    located = localize_scene(result.map_path, queries, LocalizeConfig(), tmp_path / "poses.txt")
+    assert located.summary.percent_within["10cm/5deg"] >= 50.0
+    assert located.summary.median_translation_m < 0.10
+
+
 def _head_state(path):
     return load_map(path).head.state_dict()
 
