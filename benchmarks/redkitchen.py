@@ -98,6 +98,7 @@ def main() -> None:
                 }
             )
             print(json.dumps(rows[-1]), flush=True)
+
     def key(row: dict) -> tuple:
         return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled")
 
