@@ -34,6 +34,7 @@ from scrpriors.atomic import write_text_atomically
 from scrpriors.data import load_scene
 from scrpriors.data.scene import Scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
+from scrpriors.data.synthetic.rooms import VARIANTS as VARIANTS_OF_ROOMS
 from scrpriors.eval.pose_evaluation import PAPER_MIN_CONFIDENCE, evaluate_poses
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.sfm.config import config_from_preset
@@ -157,7 +158,7 @@ def main() -> None:
     parser.add_argument("--colmap", action="store_true", help="also run COLMAP (pycolmap) on the same images")
     parser.add_argument(
         "--synth",
-        choices=("textureless", "repeated", "textured"),
+        choices=VARIANTS_OF_ROOMS,
         help="reconstruct a rendered procedural room of this variant instead of RedKitchen",
     )
     parser.add_argument("--preset", default="cpu", choices=("cpu", "paper"))

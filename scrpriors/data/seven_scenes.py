@@ -93,9 +93,12 @@ def read_flat_folder(folder: Path, kinect: bool) -> Scene:
     if not colors:
         raise DatasetError(f"{folder}: no frame-XXXXXX.color.png/jpg files found")
     frames = []
+    intrinsics_by_size: dict[tuple[int, int], Intrinsics] = {}
     for color in colors:
-        width, height = image_size(color)
-        file_intrinsics = read_intrinsics(folder / "camera-intrinsics.txt", width, height)
+        size = image_size(color)
+        if size not in intrinsics_by_size:
+            intrinsics_by_size[size] = read_intrinsics(folder / "camera-intrinsics.txt", *size)
+        file_intrinsics = intrinsics_by_size[size]
         if kinect:
             frames.append(_kinect_frame(color, color.name, file_intrinsics))
             continue

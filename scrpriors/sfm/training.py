@@ -98,6 +98,9 @@ class _Geometry:
         return np.concatenate([poses_m34, bottom], axis=1)
 
 
+DIVERGENCE_ADVICE = "a lower --max-lr or --refinement-lr, or a smaller --prior-weight"
+
+
 def train_head(head: Head, cache: FeatureCache, plan: TrainingPlan, device: torch.device) -> TrainingOutcome:
     """Train `head` in place on the plan's images; return their refined poses and focal factor."""
     rows = cache.rows_of(plan.images).to(device)
@@ -115,6 +118,7 @@ def train_head(head: Head, cache: FeatureCache, plan: TrainingPlan, device: torc
     ratios: list[float] = []
     iteration = 0
     head.train()
+    what = f"reconstruction ({plan.desc})"
     progress = tqdm(total=total, desc=plan.desc, unit="it", leave=False, disable=None)
     while not plan.schedule.finished(iteration):
         for group in head_optimizer.param_groups:
@@ -136,8 +140,7 @@ def train_head(head: Head, cache: FeatureCache, plan: TrainingPlan, device: torc
             coords_b3.float(), world_to_cam_b34, cam_to_world_b34, k_b33, pixels_n2[index], depth_b, iteration, total
         )
         loss = mapping_loss(batch, plan.structure, plan.prior, plan.tau)
-        advice = "a lower --max-lr or --refinement-lr, or a smaller --prior-weight"
-        check_finite(float(loss.detach()), iteration, f"reconstruction ({plan.desc})", advice)
+        check_finite(float(loss.detach()), iteration, what, DIVERGENCE_ADVICE)
         for optimizer in (head_optimizer, pose_optimizer, focal_optimizer):
             optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
