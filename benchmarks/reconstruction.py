@@ -13,7 +13,9 @@ Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor d
 calibrated one) or 'none-far' (no prior, the seed fitted towards ACE's 10 m
 initialisation instead of the Laplace prior's location). --colmap adds pycolmap (SIFT,
 sequential matching, incremental mapping, focal fixed at the calibrated one) on the same
-images. Registration counts images with more than 1000 inliers (the paper's criterion;
+images; --colmap-focal adds pycolmap with the focal length refined by its bundle adjustment
+from the same 0.7 x diagonal as 'none-focal' (does the sequence itself constrain the focal?).
+Registration counts images with more than 1000 inliers (the paper's criterion;
 COLMAP: images in its largest model). Rows accumulate in OUT/results.json (re-running a
 (scene, frames, variant, preset, seed) replaces its row).
 """
@@ -32,11 +34,13 @@ import numpy as np
 
 from scrpriors.atomic import write_text_atomically
 from scrpriors.data import load_scene
+from scrpriors.data.image_folder import initial_intrinsics
 from scrpriors.data.scene import Scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.data.synthetic.rooms import VARIANTS as VARIANTS_OF_ROOMS
 from scrpriors.eval.pose_evaluation import PAPER_MIN_CONFIDENCE, evaluate_poses
 from scrpriors.mapping.priors import PRIORS
+from scrpriors.resumable import work_folder_of
 from scrpriors.sfm.config import config_from_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.outputs import POSES_FILE
@@ -93,8 +97,10 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path) -
     config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding)
     source = replace(scene, calibrated=False) if variant == "none-focal" else scene
     inputs = prepare_input(source, use_scene_depth=PRIORS[prior].needs_depth)
-    if out.exists():
-        shutil.rmtree(out)
+    # A fresh run each time: a work folder left by an interrupted run would be resumed.
+    for folder in (out, work_folder_of(out)):
+        if folder.exists():
+            shutil.rmtree(folder)
     start = time.perf_counter()
     result = reconstruct(inputs, out, config)
     minutes = (time.perf_counter() - start) / 60
@@ -102,7 +108,8 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path) -
     return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal}
 
 
-def run_colmap(scene: Scene, out: Path) -> dict:
+def run_colmap(scene: Scene, out: Path, refine_focal: bool) -> dict:
+    """pycolmap on the scene's images: the focal fixed at the calibrated one, or refined from 0.7 x diagonal."""
     import pycolmap
 
     if out.exists():
@@ -112,6 +119,8 @@ def run_colmap(scene: Scene, out: Path) -> dict:
     for frame in scene.frames:
         (images / frame.name).symlink_to(frame.image_path.resolve())
     k = scene.frames[0].intrinsics
+    if refine_focal:
+        k = initial_intrinsics(k.width, k.height)
     start = time.perf_counter()
     database = out / "database.db"
     reader = pycolmap.ImageReaderOptions(camera_model="SIMPLE_PINHOLE", camera_params=f"{k.fx},{k.cx},{k.cy}")
@@ -119,18 +128,24 @@ def run_colmap(scene: Scene, out: Path) -> dict:
         database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader, device=pycolmap.Device.cpu
     )
     pycolmap.match_sequential(database, device=pycolmap.Device.cpu)
-    options = pycolmap.IncrementalPipelineOptions(ba_refine_focal_length=False, ba_refine_principal_point=False)
+    options = pycolmap.IncrementalPipelineOptions(
+        ba_refine_focal_length=refine_focal, ba_refine_principal_point=False
+    )
     models = pycolmap.incremental_mapping(database, images, out / "sparse", options)
     minutes = (time.perf_counter() - start) / 60
     model = max(models.values(), key=lambda m: m.num_reg_images()) if models else None
     posed = {}
+    focal = k.fx
     if model is not None:
+        focal = float(next(iter(model.cameras.values())).focal_length)
         for image in model.images.values():
             world_to_cam = np.eye(4)
             world_to_cam[:3] = image.cam_from_world().matrix()
             posed[image.name] = np.linalg.inv(world_to_cam)
-    entries = [PoseEntry(f.name, posed.get(f.name, np.eye(4)), k.fx, 1 if f.name in posed else 0) for f in scene.frames]
-    return _row(evaluate_poses(entries, scene, 0), minutes) | {"rounds": 0, "focal_px": k.fx}
+    entries = [
+        PoseEntry(f.name, posed.get(f.name, np.eye(4)), focal, 1 if f.name in posed else 0) for f in scene.frames
+    ]
+    return _row(evaluate_poses(entries, scene, 0), minutes) | {"rounds": 0, "focal_px": focal}
 
 
 def _table(rows: list[dict]) -> str:
@@ -157,6 +172,11 @@ def main() -> None:
     parser.add_argument("--variants", nargs="*", default=["none"], choices=VARIANTS)
     parser.add_argument("--colmap", action="store_true", help="also run COLMAP (pycolmap) on the same images")
     parser.add_argument(
+        "--colmap-focal",
+        action="store_true",
+        help="also run COLMAP with the focal length refined from 0.7 x the image diagonal",
+    )
+    parser.add_argument(
         "--synth",
         choices=VARIANTS_OF_ROOMS,
         help="reconstruct a rendered procedural room of this variant instead of RedKitchen",
@@ -178,14 +198,16 @@ def main() -> None:
         for v in args.variants
     ]
     if args.colmap:
-        runs.append(("colmap", lambda: run_colmap(scene, args.out / f"{prefix}-colmap")))
+        runs.append(("colmap", lambda: run_colmap(scene, args.out / f"{prefix}-colmap", False)))
+    if args.colmap_focal:
+        runs.append(("colmap-focal", lambda: run_colmap(scene, args.out / f"{prefix}-colmap-focal", True)))
     for variant, run in runs:
         row = {
             "scene": scene_name,
             "frames": len(scene),
             "variant": variant,
-            "preset": args.preset if variant != "colmap" else "-",
-            "seed": args.seed if variant != "colmap" else 0,
+            "preset": args.preset if not variant.startswith("colmap") else "-",
+            "seed": args.seed if not variant.startswith("colmap") else 0,
         } | run()
         rows = [r for r in rows if _key(r) != _key(row)] + [row]
         write_text_atomically(results_path, json.dumps(rows, indent=1) + "\n")

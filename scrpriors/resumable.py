@@ -17,12 +17,17 @@ from scrpriors.atomic import write_atomically
 logger = logging.getLogger(__name__)
 
 
+def work_folder_of(output: Path) -> Path:
+    """Where a run writing `output` keeps what an interrupted run leaves: OUTPUT.work beside it."""
+    return output.with_name(output.name + ".work")
+
+
 class WorkFolder:
     """OUTPUT.work beside an output: what an interrupted run leaves for the next run of the
     same command, recognised by a fingerprint of its inputs and settings."""
 
     def __init__(self, output: Path, fingerprint: str) -> None:
-        self.folder = output.with_name(output.name + ".work")
+        self.folder = work_folder_of(output)
         stamp = self.folder / "fingerprint.txt"
         if self.folder.exists() and (not stamp.is_file() or stamp.read_text() != fingerprint):
             logger.warning("%s: left by a run with other inputs or settings; starting afresh", self.folder)
