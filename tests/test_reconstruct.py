@@ -90,8 +90,8 @@ def test_interrupted_run_resumes_at_its_round(room, tmp_path, monkeypatch):
                                           "warmup_iterations": 10, "cooldown_iterations": 20,
                                           "final_iterations": 60, "final_pose_wait": 10,
                                           "registration_confidence": 0, "max_rounds": 2})
-    monkeypatch.setattr(reconstruct_module, "STOP_RATE", 2.0)  # rounds stop at max_rounds only
-    monkeypatch.setattr(reconstruct_module, "MIN_GAIN", -1.0)
+    monkeypatch.setattr(reconstruct_module, "STOP_PERCENT", 200)  # rounds stop at max_rounds only
+    monkeypatch.setattr(reconstruct_module, "MIN_GAIN_PERCENT", -100)
     inputs = prepare_input(_frames(room))
     real_round = reconstruct_module._mapping_round
     calls = []
@@ -157,6 +157,23 @@ def test_bad_input_is_refused_before_any_work(args, message, room, tmp_path, cap
     assert main(filled) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists() and not (tmp_path / "out.work").exists()
+
+
+@pytest.mark.parametrize(
+    ("registered", "best", "images", "over"),
+    [
+        (9, 8, 100, False),  # a gain of exactly 1 % continues, though 0.09 - 0.08 < 0.01 in floats
+        (8, 8, 100, True),
+        (15, 8, 700, False),
+        (14, 8, 700, True),
+        (99, 50, 100, True),  # all but 1 % registered
+        (98, 50, 100, False),
+        (0, 0, 100, True),
+    ],
+)
+def test_rounds_stop_by_acezeros_rule_in_whole_images(registered, best, images, over):
+    assert reconstruct_module.rounds_over(registered, best, images, 1, 100) is over
+    assert reconstruct_module.rounds_over(registered, best, images, 100, 100), "the last round always ends them"
 
 
 TINY_OPTIONS = [

@@ -41,9 +41,20 @@ logger = logging.getLogger(__name__)
 STATE = "state.pt"
 """The work folder's state after the last finished stage."""
 
-STOP_RATE = 0.99
-MIN_GAIN = 0.01
+STOP_PERCENT = 99
+MIN_GAIN_PERCENT = 1
 """ACE0's stopping rule: all but 1 % registered, or less than 1 % gained over the best round."""
+
+
+def rounds_over(registered: int, best_registered: int, images: int, number: int, max_rounds: int) -> bool:
+    """ACE0's stopping rule after round `number`, in whole images and percent so that float
+    rounding cannot decide it (9 - 8 of 100 images is a gain of 1 %, yet 0.09 - 0.08 < 0.01)."""
+    return (
+        100 * registered >= STOP_PERCENT * images
+        or 100 * (registered - best_registered) < MIN_GAIN_PERCENT * images
+        or number >= max_rounds
+        or registered == 0
+    )
 
 
 @dataclass
@@ -231,9 +242,8 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
     logger.info("round %d: %d images mapped in %d iterations, %d of %d registered, focal %.1f px (%.0f s)",
                 number, len(images), outcome.iterations, record.registered, len(run.inputs), record.focal, seconds)
     rate = float(registered.mean())
-    finished = (
-        rate >= STOP_RATE or rate - state.best_rate < MIN_GAIN or number >= config.max_rounds or not registered.any()
-    )
+    best_registered = round(state.best_rate * len(run.inputs))
+    finished = rounds_over(int(registered.sum()), best_registered, len(run.inputs), number, config.max_rounds)
     return _State(number, head.state_dict(), registration.world_to_cam_n44, registration.inliers_n,
                   state.ever_registered_n | registered, focal_factor, max(state.best_rate, rate),
                   state.history + [record], state.seconds + seconds, finished)
