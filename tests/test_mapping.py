@@ -9,6 +9,7 @@ from scrpriors.localize.localizer import LocalizeConfig, localize_scene
 from scrpriors.mapfile import load_map
 from scrpriors.mapping import trainer
 from scrpriors.mapping.config import config_from_preset
+from scrpriors.resumable import TrainingDiverged
 
 TINY = {"buffer_size": 8192, "batch_size": 512, "iterations": 40, "checkpoint_seconds": 0.0}
 
@@ -156,7 +157,7 @@ def test_nan_loss_stops_mapping_keeps_the_last_checkpoint_and_writes_no_map(kitc
     saved = []
     monkeypatch.setattr(trainer.WorkFolder, "save", lambda self, name, payload: saved.append(payload["iteration"]))
     config = config_from_preset("cpu", **{**TINY, "iterations": 300, "checkpoint_seconds": 1e9})
-    with pytest.raises(trainer.TrainingDiverged, match="before 200.*lower --max-lr"):
+    with pytest.raises(TrainingDiverged, match="at step 130.*lower --max-lr"):
         trainer.map_scene(scene, tmp_path / "m.pt", config)
     assert not (tmp_path / "m.pt").exists() and saved == []
     assert (tmp_path / "m.pt.work" / "buffer.pt").is_file(), "what the next run can use is kept"

@@ -26,7 +26,7 @@ from scrpriors.nets.encoder import EncoderIdentity, load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.output_paths import check_output_file
 from scrpriors.priors.depth_prior import load_depth_prior
-from scrpriors.resumable import TrainingDiverged, WorkFolder
+from scrpriors.resumable import WorkFolder, check_finite
 from scrpriors.runtime import autocast, resolve_device
 
 logger = logging.getLogger(__name__)
@@ -189,13 +189,7 @@ def _batch(
     )
 
 
-def _check_finite(all_finite: torch.Tensor, iteration: int) -> None:
-    if not bool(all_finite):
-        raise TrainingDiverged(
-            f"mapping diverged: the loss became NaN or infinite in the 100 iterations before {iteration}. "
-            "No map was written and the last checkpoint, if any, is kept. "
-            "Try a lower --max-lr, a smaller --prior-weight, or another --seed."
-        )
+DIVERGENCE_ADVICE = "a lower --max-lr, a smaller --prior-weight, or another --seed"
 
 
 def _epoch_order(length: int, seed: int, epoch: int, device: torch.device) -> torch.Tensor:
@@ -230,9 +224,6 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     order, order_epoch = None, -1
     last_checkpoint = train_start = time.perf_counter()
     loss_value = float("nan")
-    # Checked on the device every iteration, read every 100 and before anything is saved:
-    # reading it every iteration would wait on the GPU at each step.
-    all_finite = torch.ones((), dtype=torch.bool, device=device)
     progress = tqdm(total=config.iterations, initial=iteration, desc="mapping", unit="it", leave=False, disable=None)
     try:
         while iteration < config.iterations:
@@ -241,22 +232,20 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
                 order, order_epoch = _epoch_order(len(buffer), config.seed, epoch, device), epoch
             index = order[position * config.batch_size : (position + 1) * config.batch_size]
             loss = mapping_loss(_batch(buffer, index, head, device, iteration, config.iterations), structure, prior)
-            all_finite &= torch.isfinite(loss.detach())
+            loss_value = float(loss.detach())
+            check_finite(loss_value, iteration, "mapping", DIVERGENCE_ADVICE)
             optimisation.step(loss)
             iteration += 1
             progress.update(1)
             checkpoint_due = time.perf_counter() - last_checkpoint > config.checkpoint_seconds
-            if iteration % 100 == 0 or checkpoint_due or iteration == config.iterations:
-                _check_finite(all_finite, iteration)
-                loss_value = float(loss.detach())
+            if iteration % 100 == 0:
                 progress.set_postfix(loss=f"{loss_value:.2f}")
             if checkpoint_due:
                 work.save(STATE, optimisation.state(iteration))
                 last_checkpoint = time.perf_counter()
     except KeyboardInterrupt:
-        if bool(all_finite):
-            work.save(STATE, optimisation.state(iteration))
-            logger.warning("interrupted at iteration %d; checkpoint saved in %s", iteration, work.folder)
+        work.save(STATE, optimisation.state(iteration))
+        logger.warning("interrupted at iteration %d; checkpoint saved in %s", iteration, work.folder)
         raise
     progress.close()
     training_seconds = time.perf_counter() - train_start
