@@ -91,7 +91,6 @@ class _State:
     inliers_n: np.ndarray
     ever_registered_n: np.ndarray
     focal_factor: float
-    best_rate: float
     history: list[RoundRecord]
     seconds: float
     finished: bool
@@ -105,7 +104,6 @@ class _State:
             "inliers_n": torch.from_numpy(self.inliers_n),
             "ever_registered_n": torch.from_numpy(self.ever_registered_n),
             "focal_factor": self.focal_factor,
-            "best_rate": self.best_rate,
             "history": [asdict(r) for r in self.history],
             "seconds": self.seconds,
             "finished": self.finished,
@@ -120,7 +118,6 @@ class _State:
             payload["inliers_n"].numpy(),
             payload["ever_registered_n"].numpy(),
             payload["focal_factor"],
-            payload["best_rate"],
             [RoundRecord(**r) for r in payload["history"]],
             payload["seconds"],
             payload["finished"],
@@ -217,8 +214,7 @@ def _seed_state(run: _Reconstruction, start: float) -> _State:
     registered = inliers > config.registration_confidence
     seconds = time.perf_counter() - start
     record = RoundRecord(0, 1, int(registered.sum()), run.focal_px(1.0), config.seed_iterations, seconds)
-    return _State(0, seed.head.state_dict(), world_to_cam, inliers, registered, 1.0,
-                  float(registered.mean()), [record], seconds, False)
+    return _State(0, seed.head.state_dict(), world_to_cam, inliers, registered, 1.0, [record], seconds, False)
 
 
 def _mapping_round(run: _Reconstruction, state: _State) -> _State:
@@ -241,12 +237,11 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
                          outcome.iterations, seconds)
     logger.info("round %d: %d images mapped in %d iterations, %d of %d registered, focal %.1f px (%.0f s)",
                 number, len(images), outcome.iterations, record.registered, len(run.inputs), record.focal, seconds)
-    rate = float(registered.mean())
-    best_registered = round(state.best_rate * len(run.inputs))
-    finished = rounds_over(int(registered.sum()), best_registered, len(run.inputs), number, config.max_rounds)
+    best_registered = max(r.registered for r in state.history)
+    finished = rounds_over(record.registered, best_registered, len(run.inputs), number, config.max_rounds)
     return _State(number, head.state_dict(), registration.world_to_cam_n44, registration.inliers_n,
-                  state.ever_registered_n | registered, focal_factor, max(state.best_rate, rate),
-                  state.history + [record], state.seconds + seconds, finished)
+                  state.ever_registered_n | registered, focal_factor, state.history + [record],
+                  state.seconds + seconds, finished)
 
 
 def _final_refit(run: _Reconstruction, state: _State) -> tuple[Head, float, Registration, int]:
