@@ -88,6 +88,7 @@ def main() -> None:
                     "solver": solver,
                     "map_minutes": map_seconds / 60,
                     "iterations": result.iterations,
+                    "buffer_size": config.buffer_size,
                     "5cm5deg": summary.percent_within["5cm/5deg"],
                     "10cm5deg": summary.percent_within["10cm/5deg"],
                     "median_cm": summary.median_translation_m * 100,
@@ -100,7 +101,9 @@ def main() -> None:
             print(json.dumps(rows[-1]), flush=True)
 
     def key(row: dict) -> tuple:
-        return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled")
+        # Rows from before the buffer column were all mapped with the cpu preset's 1M features.
+        setting = row["iterations"], row.get("buffer_size", 1_000_000)
+        return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), *setting
 
     measured = {key(r) for r in rows}
     rows = [r for r in earlier if key(r) not in measured] + rows
@@ -109,12 +112,13 @@ def main() -> None:
         f"\nRedKitchen b100, preset {args.preset}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} threads, {date.today()}\n"
     )
-    header = ["prior", "solver", "mapping min", "iterations", "5cm/5deg %", "10cm/5deg %", "median cm / deg"]
+    header = ["prior", "solver", "mapping min", "iterations", "buffer", "5cm/5deg %", "10cm/5deg %", "median cm / deg"]
     header += ["reloc ms/frame", "encoder", "beta1"]
     print("| " + " | ".join(header) + " |")
     print("|---" * len(header) + "|")
     for r in rows:
-        cells = [r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"]), f"{r['5cm5deg']:.1f}"]
+        cells = [r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
+        cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}", f"{r['median_cm']:.1f} / {r['median_deg']:.2f}", f"{r['reloc_ms']:.0f}"]
         cells += [r["encoder"], r.get("beta1", "cycled")]
         print("| " + " | ".join(cells) + " |")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from dataclasses import replace
@@ -237,12 +238,15 @@ def _add_demo(commands: argparse._SubParsersAction) -> None:
 def _add_pretrain_encoder(commands: argparse._SubParsersAction) -> None:
     pretrain = commands.add_parser(
         "pretrain-encoder",
-        help="train the scene-agnostic encoder on procedural rooms and photographs",
-        description="Render procedural rooms (cached in OUT/views/), then train the ACE encoder jointly with "
-        "one regression head per room (scene-coordinate loss) and a dense descriptor loss between views of "
-        "a room and between homography-warped photographs. Writes OUT/checkpoint.pt and the fp16 weights "
-        "OUT/encoder.pt with their record OUT/encoder.json at every checkpoint; running the same command "
-        "again resumes. Use --max-minutes to stop in time and continue later.",
+        help="train the scene-agnostic encoder on procedural rooms, photographs and RGB-D scans",
+        description="Render procedural rooms and read any real RGB-D scans given with --scenes (both cached in "
+        "OUT/views/), then train the ACE encoder jointly with one regression head per room or scan (scene-"
+        "coordinate loss against depth-derived targets) and a dense descriptor loss between views of a scene "
+        "and between homography-warped photographs. Writes OUT/checkpoint.pt and the fp16 weights "
+        "OUT/encoder.pt with their record OUT/encoder.json (every run that trained them) at every checkpoint; "
+        "running the same command again resumes. Use --max-minutes to stop in time and continue later. "
+        "Several processes train one model when started by torchrun "
+        "(torchrun --nproc-per-node N -m scrpriors pretrain-encoder ...): gloo on CPUs, NCCL on GPUs.",
     )
     pretrain.add_argument(
         "--out", type=Path, default=Path("scrpriors-pretrain"), help="run folder (default: scrpriors-pretrain)"
@@ -419,7 +423,9 @@ def _run_pretrain_encoder(args: argparse.Namespace) -> None:
     from scrpriors.runtime import resolve_device
 
     config = replace(PretrainConfig(), **config_overrides(args, PretrainConfig))
-    result = pretrain_encoder(args.out, config, resolve_device(args.device))
+    result = pretrain_encoder(args.out, config, resolve_device(args.device), arguments=args.argv)
+    if os.environ.get("RANK", "0") != "0":
+        return  # under torchrun, the main process reports for all
     print(
         f"encoder after {result.step} of {config.steps} steps written to {result.weights} (record {result.record}); "
         f"held-out match precision {100 * result.precision:.1f} %"
@@ -457,6 +463,7 @@ def _run_evaluate_depth(args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
+    args.argv = sys.argv[1:] if argv is None else list(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )

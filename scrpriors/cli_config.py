@@ -40,6 +40,11 @@ def add_config_options(
             parser.add_argument(
                 option_name(field.name), action=argparse.BooleanOptionalAction, default=None, help=help_text
             )
+        elif typing.get_origin(kind) is tuple:
+            item = typing.get_args(kind)[0]
+            parser.add_argument(
+                option_name(field.name), type=item, nargs="+", default=None, metavar=field.name.upper(), help=doc
+            )
         else:
             parser.add_argument(
                 option_name(field.name), type=kind, default=None, metavar=field.name.upper(), help=help_text
@@ -49,4 +54,5 @@ def add_config_options(
 def config_overrides(args: argparse.Namespace, config_type: type) -> dict:
     """The options of `config_type` the user gave."""
     names = {field.name for field in dataclasses.fields(config_type)}
-    return {k: v for k, v in vars(args).items() if k in names and v is not None}
+    given = {k: v for k, v in vars(args).items() if k in names and v is not None}
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in given.items()}

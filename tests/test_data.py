@@ -116,3 +116,21 @@ def test_empty_and_mismatched_folders_are_explained(tmp_path):
         load_scene(empty)
     with pytest.raises(DatasetError, match="not a readable scene folder"):
         load_scene(tmp_path)
+
+
+def test_scannet_export_is_read_with_registered_depth_skipping_untracked_frames(scannet_export):
+    from conftest import TILTED_PLANE
+
+    root = scannet_export()
+    scene = load_scene(root)
+    assert [f.name for f in scene.frames] == ["0.jpg", "1.jpg", "3.jpg", "4.jpg", "5.jpg"]
+    frame = scene.frames[2]
+    k = frame.intrinsics
+    assert (k.width, k.height, k.fx, k.cx) == (320, 240, 300.0, 176.0)
+    depth_m = frame.load_depth_m()
+    assert depth_m.shape == (240, 320) and (depth_m > 0).mean() > 0.2
+    v, u = np.nonzero(depth_m)
+    cam = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, float)], 1) * depth_m[v, u, None]
+    world = cam @ frame.cam_to_world[:3, :3].T + frame.cam_to_world[:3, 3]
+    normal, offset = TILTED_PLANE
+    assert np.percentile(np.abs(world @ normal - offset), 95) < 0.03

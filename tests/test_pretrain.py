@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import fields, replace
 
 import numpy as np
@@ -10,11 +11,13 @@ import pytest
 import torch
 
 from scrpriors.cli import main
+from scrpriors.data import DatasetError
 from scrpriors.geometry import backproject
 from scrpriors.nets.encoder import load_encoder
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.pretrain.losses import descriptor_loss, match_precision
-from scrpriors.pretrain.pairs import cell_coordinates, photo_pair, project_visible, room_pair
+from scrpriors.pretrain.pairs import cell_coordinates, photo_pair, project_visible, scene_pair
+from scrpriors.pretrain.real_scenes import read_scans, select_scan_frames
 from scrpriors.pretrain.trainer import pretrain_encoder
 from scrpriors.pretrain.views import render_room
 
@@ -48,8 +51,8 @@ def test_room_matches_see_the_same_surface_point(tiny_room):
     seen_in_b = cam @ pose_b[:3, :3].T + pose_b[:3, 3]
     assert seen.mean() > 0.3
     assert np.median(np.linalg.norm(seen_in_b - coords_a[seen], axis=1)) < 0.02
-    pair = room_pair([tiny_room], np.random.default_rng(0), max_gap=2)
-    assert len(pair.cells_a) >= 0.125 * len(pair.coords_a) and pair.room == 0
+    pair = scene_pair([tiny_room], np.random.default_rng(0), max_gap=2)
+    assert len(pair.cells_a) >= 0.125 * len(pair.coords_a) and pair.scene == 0
 
 
 def test_photo_matches_show_the_same_photo_point():
@@ -89,6 +92,10 @@ def test_pretraining_resumes_to_the_same_weights_and_cli_writes_loadable_weights
     assert all(torch.equal(first[k], second[k]) for k in first)
     record = json.loads((tmp_path / "resumed" / "encoder.json").read_text())
     assert record["steps"] == 3 and record["data"]["seven_scenes_used"] is False
+    interrupted, resumed = record["runs"]
+    assert (interrupted["from_step"], resumed["from_step"], resumed["to_step"]) == (0, interrupted["to_step"], 3)
+    assert resumed["command"].startswith("scrpriors pretrain-encoder --out") and resumed["processes"] == 1
+    assert resumed["schedule"]["steps"] == 3 and interrupted["config"]["max_minutes"] == 0.0
     encoder, identity = load_encoder(tmp_path / "resumed" / "encoder.pt")
     assert identity.sha256 and encoder(torch.zeros(1, 1, 32, 32)).shape == (1, 512, 4, 4)
     with pytest.raises(ValueError, match="checkpoint.pt.*frames_per_room"):
@@ -98,3 +105,119 @@ def test_pretraining_resumes_to_the_same_weights_and_cli_writes_loadable_weights
 def test_image_sizes_off_the_feature_grid_are_refused(tmp_path):
     with pytest.raises(ValueError, match="multiples of 8"):
         pretrain_encoder(tmp_path, replace(TINY, width=100), torch.device("cpu"))
+
+
+def test_scan_targets_are_the_back_projected_points_of_its_depth(scannet_export):
+    """Scene coordinates of a real scan's cells, after resizing and cropping to the training
+    size, are where each cell's ray through the original image meets the surface."""
+    from conftest import TILTED_PLANE
+
+    config = replace(TINY, rooms=0, scenes=(str(scannet_export()),), width=64, height=72)
+    (frames,) = select_scan_frames(config.scenes, config).values()
+    (scan,) = read_scans(select_scan_frames(config.scenes, config), scannet_export().parent / "cache", config)
+    assert scan.gray.shape == (5, 72, 64) and len(frames) == 5
+    # 320x240 at 0.3 is 96x72: 16 columns are cut on each side.
+    assert np.allclose(scan.intrinsics_f4[0], [90.0, 90.0, 0.55 * 320 * 0.3 - 16, 0.45 * 240 * 0.3])
+    normal, offset = TILTED_PLANE
+    for index, frame in enumerate(frames):
+        coords = cell_coordinates(scan, index)
+        valid = np.isfinite(coords).all(1)
+        assert valid.mean() > 0.9
+        # Each cell's ray through the original image, from its pixel before the resize and crop.
+        cells = np.stack(np.meshgrid(np.arange(8) * 8 + 4, np.arange(9) * 8 + 4), -1).reshape(-1, 2)
+        original = (cells + [16, 0]) / 0.3
+        k, pose = frame.intrinsics, frame.cam_to_world
+        rays = np.c_[(original[:, 0] - k.cx) / k.fx, (original[:, 1] - k.cy) / k.fy, np.ones(len(cells))]
+        rays_world = rays @ pose[:3, :3].T
+        depth = (offset - normal @ pose[:3, 3]) / (rays_world @ normal)
+        expected = pose[:3, 3] + rays_world * depth[:, None]
+        assert np.percentile(np.linalg.norm(coords[valid] - expected[valid], axis=1), 90) < 0.02
+
+
+def test_scans_without_depth_or_poses_or_too_small_are_refused_before_training(scannet_export, tmp_path):
+    without_depth = scannet_export("no-depth", depth=False)
+    small = scannet_export("small", color_size=(80, 64))
+    images = tmp_path / "images"
+    images.mkdir()
+    for i in range(3):
+        (images / f"{i}.jpg").write_bytes((small / "color" / f"{i}.jpg").read_bytes())
+    device = torch.device("cpu")
+    with pytest.raises(DatasetError, match="no-depth: has no depth maps"):
+        pretrain_encoder(tmp_path / "a", replace(TINY, scenes=(str(without_depth),)), device)
+    with pytest.raises(DatasetError, match="images: has frames without a pose"):
+        pretrain_encoder(tmp_path / "b", replace(TINY, scenes=(str(images),)), device)
+    with pytest.raises(DatasetError, match=r"small/color/0.jpg: 80x64 is smaller than the 96x72 training images"):
+        pretrain_encoder(tmp_path / "c", replace(TINY, scenes=(str(small),)), device)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "c").exists()
+    with pytest.raises(ValueError, match="--rooms 0 needs --scenes"):
+        replace(TINY, rooms=0)
+
+
+def test_cli_pretrains_on_rooms_and_a_scan_mixed(scannet_export, tmp_path):
+    scan = scannet_export()
+    out = tmp_path / "run"
+    options = ["--rooms", "1", "--frames-per-room", "12", "--max-frame-gap", "1", "--validation-rooms", "1"]
+    options += ["--width", "96", "--height", "72", "--steps", "4", "--anchors", "32", "--warmup-steps", "1"]
+    options += ["--scenes", str(scan), "--scene-frames", "4", "--real-share", "0.5", "--room-pairs", "2"]
+    assert main(["pretrain-encoder", "--out", str(out), *options]) == 0
+    record = json.loads((out / "encoder.json").read_text())
+    assert record["data"]["real_scans"] == [{"folder": str(scan), "layout": "scannet", "views": 4}]
+    assert record["data"]["procedural_rooms"] == 1 and record["data"]["real_share"] == 0.5
+    assert record["data"]["seven_scenes_used"] is False
+    heads = torch.load(out / "checkpoint.pt", weights_only=True)["heads"]
+    assert {key.split(".")[0] for key in heads} == {"0", "1"}
+
+
+def _train_as_rank(rank: int, out: str, port: int, results: str) -> None:
+    import os
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2")
+    os.environ["LOCAL_RANK"] = str(rank)
+    torch.set_num_threads(1)
+    result = pretrain_encoder(out, replace(TINY, steps=2, validate_every=10), torch.device("cpu"))
+    with open(f"{results}.{rank}", "w") as file:
+        file.write(result.encoder_sha256)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_processes_train_one_model_and_stay_in_sync(tmp_path):
+    import torch.multiprocessing as mp
+
+    results = str(tmp_path / "digest")
+    mp.spawn(_train_as_rank, args=(str(tmp_path / "two"), _free_port(), results), nprocs=2)
+    digests = [open(f"{results}.{rank}").read() for rank in (0, 1)]
+    alone = pretrain_encoder(tmp_path / "one", replace(TINY, steps=2, validate_every=10), torch.device("cpu"))
+    assert digests[0] == digests[1]
+    # The second process's pairs moved the weights: two processes are not one process twice.
+    assert digests[0] != alone.encoder_sha256
+    record = json.loads((tmp_path / "two" / "encoder.json").read_text())
+    assert record["runs"][0]["processes"] == 2 and record["steps"] == 2
+
+
+@pytest.mark.slow
+def test_torchrun_launches_the_cli_and_a_resume_needs_the_same_process_count(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    given = {f.name: getattr(TINY, f.name) for f in fields(TINY) if getattr(TINY, f.name) != f.default}
+    options = [item for name, value in given.items() for item in (f"--{name.replace('_', '-')}", str(value))]
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node=2", f"--master-port={_free_port()}"]
+    command = [*launcher, "-m", "scrpriors", "pretrain-encoder", "--out", str(out), *options]
+    done = subprocess.run(
+        command, capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"}
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    record = json.loads((out / "encoder.json").read_text())
+    assert record["runs"][0]["processes"] == 2
+    assert record["runs"][0]["command"].startswith("torchrun --nproc-per-node=2 -m scrpriors pretrain-encoder")
+    with pytest.raises(ValueError, match="trained on 2 process.*torchrun --nproc-per-node 2"):
+        pretrain_encoder(out, replace(TINY, steps=5), torch.device("cpu"))

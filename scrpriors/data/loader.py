@@ -6,13 +6,15 @@ import logging
 import re
 from pathlib import Path
 
-from scrpriors.data import ace_format, image_folder, seven_scenes
+from scrpriors.data import ace_format, image_folder, scannet, seven_scenes
 from scrpriors.data.scene import DatasetError, Scene
 
 logger = logging.getLogger(__name__)
 
-LAYOUTS = ("auto", "ace", "7scenes", "7scenes-flat", "flat", "images")
+LAYOUTS = ("auto", "ace", "7scenes", "7scenes-flat", "flat", "scannet", "images")
 """Folder layouts `load_scene` reads; 'auto' recognises them from the folder's content."""
+SEVEN_SCENES_LAYOUTS = ("7scenes", "7scenes-flat")
+"""The layouts that are 7-Scenes data (evaluation data, which a shipped encoder must not train on)."""
 
 
 def select_frames(count: int, spec: str) -> list[int]:
@@ -41,6 +43,7 @@ LAYOUT_CONTENTS = {
     "7scenes": "a 7-Scenes scene: TrainSplit.txt, TestSplit.txt and seq-XX/ folders",
     "7scenes-flat": "7-Scenes frames in one folder: frame-XXXXXX.color.png, .pose.txt, .depth.png",
     "flat": "frame-XXXXXX.color.png with .pose.txt (and .depth.png) files and camera-intrinsics.txt",
+    "scannet": "ScanNet frames as SensReader exports them: color/, depth/, pose/, intrinsic/",
     "images": "a folder of .jpg/.png images (for reconstruct)",
 }
 """What each layout expects to find, for the messages of a folder that matches none."""
@@ -53,6 +56,8 @@ def _matches(folder: Path, layout: str) -> bool:
         return seven_scenes.is_original_layout(folder)
     if layout in ("7scenes-flat", "flat"):
         return seven_scenes.is_flat_folder(folder)
+    if layout == "scannet":
+        return scannet.is_scannet_export(folder)
     return image_folder.is_image_folder(folder)
 
 
@@ -62,7 +67,7 @@ def _layout_error(folder: Path, problem: str) -> DatasetError:
 
 
 def detect_layout(folder: Path) -> str:
-    for layout in ("ace", "7scenes", "flat", "images"):
+    for layout in ("ace", "7scenes", "flat", "scannet", "images"):
         if not _matches(folder, layout):
             continue
         if layout == "flat" and seven_scenes.looks_like_kinect_depth_intrinsics(folder):
@@ -118,6 +123,8 @@ def load_scene(folder: str | Path, split: str = "train", frames: str = "all", la
         scene = ace_format.read_ace_split(folder)
     elif layout == "7scenes":
         scene = seven_scenes.read_original_layout(folder, split)
+    elif layout == "scannet":
+        scene = scannet.read_scannet_export(folder)
     elif layout == "images":
         scene = image_folder.read_image_folder(folder)
     else:

@@ -36,9 +36,12 @@ def write_cam_to_world(path: Path, cam_to_world: np.ndarray) -> None:
 
 
 def read_intrinsics(path: Path, width: int, height: int) -> Intrinsics:
-    """One focal length or a 3x3 K, checked: positive finite focal lengths, K's last row
-    0 0 1, the principal point inside the image."""
+    """One focal length, a 3x3 K, or a 4x4 matrix with K in its top-left (as ScanNet writes),
+    checked: positive finite focal lengths, K's last row 0 0 1, the principal point inside
+    the image."""
     values = read_matrix(path)
+    if values.size == 16:
+        values = values.reshape(4, 4)[:3, :3].ravel()
     if values.size == 1:
         intrinsics = Intrinsics.from_focal(float(values[0]), width, height)
     elif values.size == 9:
@@ -49,7 +52,7 @@ def read_intrinsics(path: Path, width: int, height: int) -> Intrinsics:
             )
         intrinsics = Intrinsics(*map(float, k[[0, 1, 0, 1], [0, 1, 2, 2]]), width, height)
     else:
-        raise DatasetError(f"{path}: expected one focal length or a 3x3 K, found {values.size} numbers")
+        raise DatasetError(f"{path}: expected one focal length, a 3x3 K or a 4x4 matrix, found {values.size} numbers")
     if not all(np.isfinite([intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy])):
         raise DatasetError(f"{path}: the calibration holds NaN or inf")
     if intrinsics.fx <= 0 or intrinsics.fy <= 0:

@@ -11,7 +11,14 @@ from scrpriors.settings import check_order, check_settings, setting
 class PretrainConfig:
     """How `pretrain-encoder` renders its data and trains."""
 
-    rooms: int = setting(64, "procedural training rooms, each with its own regression head", minimum=1)
+    rooms: int = setting(64, "procedural training rooms, each with its own regression head", minimum=0)
+    scenes: tuple[str, ...] = setting(
+        (), "real RGB-D scans with poses (folders in any layout `map` reads), each with its own regression head"
+    )
+    scene_frames: int = setting(200, "at most this many evenly spaced frames of each real scan", minimum=2)
+    real_share: float = setting(
+        0.5, "share of the scene pairs drawn from the real scans when there are rooms too", minimum=0, maximum=1
+    )
     frames_per_room: int = setting(80, "frames rendered along each room's camera loop", minimum=2)
     max_frame_gap: int = setting(4, "the two views of a room pair are at most this many frames apart", minimum=1)
     first_seed: int = setting(1000, "seed of the first training room (the demo's room is seed 0)", minimum=0)
@@ -21,8 +28,8 @@ class PretrainConfig:
     min_focal_ratio: float = setting(0.55, "smallest focal length drawn per frame, as a fraction of the width", above=0)
     max_focal_ratio: float = setting(1.1, "largest focal length drawn per frame, as a fraction of the width", above=0)
     steps: int = setting(12_000, "optimisation steps; the learning rate decays linearly to 0 at this step", minimum=1)
-    room_pairs: int = setting(2, "pairs of views of one room per step", minimum=0)
-    photo_pairs: int = setting(1, "pairs of homography-warped photographs per step", minimum=0)
+    room_pairs: int = setting(2, "pairs of views of one scene (room or scan) per step and process", minimum=0)
+    photo_pairs: int = setting(1, "pairs of homography-warped photographs per step and process", minimum=0)
     anchors: int = setting(256, "feature cells per pair in the descriptor loss", minimum=1)
     temperature: float = setting(0.1, "temperature of the descriptor loss's softmax", above=0)
     negative_radius_px: float = setting(8.0, "cells nearer than this to the true match are not negatives", minimum=0)
@@ -39,3 +46,5 @@ class PretrainConfig:
     def __post_init__(self) -> None:
         check_settings(self)
         check_order(self, "min_focal_ratio", "max_focal_ratio")
+        if not self.rooms and not self.scenes:
+            raise ValueError("--rooms 0 needs --scenes: pre-training needs at least one room or real scan")

@@ -11,7 +11,7 @@ import numpy as np
 from scrpriors.data.synthetic.textures import PHOTOS, sample_photo
 from scrpriors.geometry import Intrinsics, backproject
 from scrpriors.nets.image_input import feature_pixels
-from scrpriors.pretrain.views import RoomViews
+from scrpriors.pretrain.views import SceneViews
 
 MIN_MATCH_SHARE = 0.125
 """Pairs in which fewer of A's cells have a match in B are redrawn."""
@@ -27,20 +27,20 @@ class Pair:
     """(N,) int64 row-major indices of A's feature cells seen in B."""
     pixels_b: np.ndarray
     """(N, 2) float32 pixel (u, v) in B where those cells' surface points appear."""
-    room: int = -1
-    """Index of the room (and its head), -1 for photographs."""
+    scene: int = -1
+    """Index of the scene (and its head), -1 for photographs."""
     coords_a: np.ndarray | None = None
     """(h * w, 3) float32 world coordinates of A's cells (NaN without depth)."""
     coords_b: np.ndarray | None = None
 
 
-def cell_coordinates(room: RoomViews, frame: int) -> np.ndarray:
+def cell_coordinates(scene: SceneViews, frame: int) -> np.ndarray:
     """(h * w, 3) world coordinates of a view's feature cells, NaN where depth is missing."""
-    height, width = room.depth.shape[1:]
+    height, width = scene.depth.shape[1:]
     pixels = feature_pixels(height, width)
-    depth = room.depth[frame][pixels[:, 1].astype(int), pixels[:, 0].astype(int)].astype(np.float64)
-    cam = backproject(pixels[:, 0], pixels[:, 1], depth, room.intrinsics(frame))
-    pose = room.cam_to_world[frame]
+    depth = scene.depth[frame][pixels[:, 1].astype(int), pixels[:, 0].astype(int)].astype(np.float64)
+    cam = backproject(pixels[:, 0], pixels[:, 1], depth, scene.intrinsics(frame))
+    pose = scene.cam_to_world[frame]
     world = cam @ pose[:3, :3].T + pose[:3, 3]
     world[depth <= 0] = np.nan
     return world.astype(np.float32)
@@ -75,28 +75,33 @@ def photometric(gray_hw: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(image, 0, 1)
 
 
-def room_pair(rooms: list[RoomViews], rng: np.random.Generator, max_gap: int) -> Pair:
-    """Two nearby views of a random room, at most `max_gap` frames apart along its loop."""
+def scene_pair(scenes: list[SceneViews], rng: np.random.Generator, max_gap: int, among: range | None = None) -> Pair:
+    """Two nearby views of a random scene (of those indexed by `among`, default all), at
+    most `max_gap` frames apart along its camera path."""
+    among = range(len(scenes)) if among is None else among
     for _ in range(MAX_DRAWS):
-        index = int(rng.integers(len(rooms)))
-        room = rooms[index]
-        frames = len(room.gray)
+        index = among[int(rng.integers(len(among)))]
+        scene = scenes[index]
+        frames = len(scene.gray)
         a = int(rng.integers(frames))
         b = (a + int(rng.integers(1, max_gap + 1)) * int(rng.choice([-1, 1]))) % frames
-        coords_a, coords_b = cell_coordinates(room, a), cell_coordinates(room, b)
-        pixels_b, seen = project_visible(coords_a, room.depth[b], room.cam_to_world[b], room.intrinsics(b))
+        coords_a, coords_b = cell_coordinates(scene, a), cell_coordinates(scene, b)
+        pixels_b, seen = project_visible(coords_a, scene.depth[b], scene.cam_to_world[b], scene.intrinsics(b))
         cells = np.flatnonzero(seen)
         if len(cells) >= MIN_MATCH_SHARE * len(seen):
             return Pair(
-                photometric(room.gray[a] / 255.0, rng),
-                photometric(room.gray[b] / 255.0, rng),
+                photometric(scene.gray[a] / 255.0, rng),
+                photometric(scene.gray[b] / 255.0, rng),
                 cells,
                 pixels_b[cells],
                 index,
                 coords_a,
                 coords_b,
             )
-    raise RuntimeError(f"no two views {max_gap} frames apart overlap in {len(rooms)} rooms; render more frames")
+    raise RuntimeError(
+        f"no two views {max_gap} frames apart overlap in {len(among)} scenes; "
+        "use more frames per room or scan (--frames-per-room, --scene-frames)"
+    )
 
 
 def _random_view(

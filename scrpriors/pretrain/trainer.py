@@ -1,4 +1,5 @@
-"""The pre-training loop: one shared encoder, one regression head per room, resumable."""
+"""The pre-training loop: one shared encoder, one regression head per scene (procedural
+room or real scan), resumable, on one process or several (`torchrun`)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,6 @@ import json
 import logging
 import platform
 import shlex
-import sys
 from dataclasses import asdict, dataclass
 from datetime import date
 from pathlib import Path
@@ -17,15 +17,19 @@ from torch import nn
 from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically, write_text_atomically
+from scrpriors.data.loader import SEVEN_SCENES_LAYOUTS, detect_layout
 from scrpriors.data.synthetic.textures import PHOTOS
-from scrpriors.nets.encoder import OUTPUT_STRIDE, Encoder, random_encoder
+from scrpriors.nets.encoder import OUTPUT_STRIDE, Encoder, random_encoder, weights_digest
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import normalise
 from scrpriors.output_paths import check_output_file
+from scrpriors.pretrain import distributed
 from scrpriors.pretrain.config import PretrainConfig
+from scrpriors.pretrain.distributed import Processes
 from scrpriors.pretrain.losses import coordinate_loss, descriptor_loss, match_precision
-from scrpriors.pretrain.pairs import Pair, photo_pair, room_pair
-from scrpriors.pretrain.views import RoomViews, load_rooms
+from scrpriors.pretrain.pairs import Pair, photo_pair, scene_pair
+from scrpriors.pretrain.real_scenes import read_scans, select_scan_frames
+from scrpriors.pretrain.views import SceneViews, load_rooms
 from scrpriors.resumable import (
     RunClock,
     check_finite,
@@ -39,7 +43,16 @@ logger = logging.getLogger(__name__)
 
 VALIDATION_PAIRS = (24, 8)
 """Held-out room pairs and photograph pairs on which match precision is measured."""
-DATA_SETTINGS = ("rooms", "frames_per_room", "first_seed", "validation_rooms", "width", "height")
+DATA_SETTINGS = (
+    "rooms",
+    "frames_per_room",
+    "first_seed",
+    "validation_rooms",
+    "width",
+    "height",
+    "scenes",
+    "scene_frames",
+)
 """Settings that define the training data; a run resumes only with the same values."""
 
 
@@ -51,17 +64,20 @@ class PretrainResult:
     """JSON record of how the weights were made."""
     step: int
     precision: float
-    """Match precision on the held-out pairs at the last validation."""
+    """Match precision on the held-out room pairs at the last validation."""
+    encoder_sha256: str
+    """Digest of this process's encoder weights (the same on every process)."""
 
 
 class _Run:
     """The encoder, the heads and their optimizer, saved and restored together."""
 
-    def __init__(self, rooms: list[RoomViews], config: PretrainConfig) -> None:
+    def __init__(self, scenes: list[SceneViews], config: PretrainConfig, processes: Processes) -> None:
         self.config = config
-        torch.manual_seed(config.seed)  # the heads' initialisation and the anchor draws
+        self.processes = processes
+        torch.manual_seed(config.seed)  # the heads' initialisation, the same on every process
         self.encoder: Encoder = random_encoder(config.seed).train()
-        self.heads = nn.ModuleList(Head(torch.from_numpy(room.centre).float()) for room in rooms)
+        self.heads = nn.ModuleList(Head(torch.from_numpy(scene.centre).float()) for scene in scenes)
         self.optimizer = torch.optim.AdamW(
             [
                 {"params": self.encoder.parameters(), "lr": config.lr, "peak": config.lr},
@@ -72,7 +88,13 @@ class _Run:
         self.step = 0
         self.seconds = 0.0
         self.history: list[dict] = []
-        self.rng = np.random.default_rng(config.seed)
+        self.sessions: list[dict] = []
+        """One entry per invocation that trained this run, restarts included."""
+        # Each process draws its own pairs and anchors; the main process draws as a lone one would.
+        rank = processes.rank
+        self.rng = np.random.default_rng(config.seed if rank == 0 else [config.seed, rank])
+        if rank:
+            torch.manual_seed(int(np.random.SeedSequence([config.seed, rank]).generate_state(1)[0]))
 
     def set_learning_rate(self) -> float:
         """Linear warm-up, then linear decay to 0 at the last step."""
@@ -81,22 +103,32 @@ class _Run:
             group["lr"] = group["peak"] * factor
         return factor * self.config.lr
 
-    def state(self) -> dict:
+    def rng_state(self) -> dict:
+        return {"numpy_rng": self.rng.bit_generator.state, **torch_rng_state()}
+
+    def state(self, rng_by_rank: list[dict]) -> dict:
         return {
             "step": self.step,
             "seconds": self.seconds,
             "history": self.history,
+            "sessions": self.sessions,
             "encoder": self.encoder.state_dict(),
             "heads": self.heads.state_dict(),
             "optimizer": self.optimizer.state_dict(),
-            "numpy_rng": self.rng.bit_generator.state,
-            **torch_rng_state(),
-            "data": {name: getattr(self.config, name) for name in DATA_SETTINGS},
+            "rng_by_rank": rng_by_rank,
+            "data": {name: _plain(getattr(self.config, name)) for name in DATA_SETTINGS},
         }
 
     def restore(self, state: dict, path: Path) -> None:
+        saved_count = len(state["rng_by_rank"])
+        if saved_count != self.processes.count:
+            raise ValueError(
+                f"{path}: this run was trained on {saved_count} process(es), not {self.processes.count}; resume "
+                f"with the same count (torchrun --nproc-per-node {saved_count}, or no torchrun for 1) "
+                "or start in a new --out folder"
+            )
         for name, value in state["data"].items():
-            if getattr(self.config, name) != value:
+            if _plain(getattr(self.config, name)) != value:
                 raise ValueError(
                     f"{path}: this run was trained with {name} = {value}, not {getattr(self.config, name)}; "
                     f"resume with --{name.replace('_', '-')} {value} or start in a new --out folder"
@@ -105,10 +137,17 @@ class _Run:
         self.heads.load_state_dict(state["heads"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.step, self.seconds, self.history = state["step"], state["seconds"], state["history"]
-        self.rng.bit_generator.state = state["numpy_rng"]
-        restore_torch_rng(state)
+        self.sessions = state["sessions"]
+        rng = state["rng_by_rank"][self.processes.rank]
+        self.rng.bit_generator.state = rng["numpy_rng"]
+        restore_torch_rng(rng)
         for group, peak in zip(self.optimizer.param_groups, (self.config.lr, self.config.head_lr), strict=True):
             group["peak"] = peak
+
+
+def _plain(value: object) -> object:
+    """A setting as it survives a checkpoint (tuples come back as lists)."""
+    return list(value) if isinstance(value, tuple) else value
 
 
 def _features(encoder: Encoder, pairs: list[Pair], device: torch.device) -> torch.Tensor:
@@ -135,8 +174,8 @@ def _step_losses(run: _Run, pairs: list[Pair], device: torch.device) -> tuple[to
                 features_a, features_b, cells[keep], pixels[keep], config.temperature, config.negative_radius_px
             )
         )
-        if pair.room >= 0:
-            head = run.heads[pair.room]
+        if pair.scene >= 0:
+            head = run.heads[pair.scene]
             with autocast(device):
                 for view_features, coords in ((features_a, pair.coords_a), (features_b, pair.coords_b)):
                     coordinate.append(coordinate_loss(head, view_features, torch.from_numpy(coords).to(device)))
@@ -151,63 +190,145 @@ def _validate(encoder: Encoder, pairs: list[Pair], device: torch.device) -> dict
     for pair in pairs:
         features = _features(encoder, [pair], device)
         cells, pixels = _pair_tensors(pair, device)
-        precision["rooms" if pair.room >= 0 else "photos"].append(float(match_precision(*features, cells, pixels)))
+        precision["rooms" if pair.scene >= 0 else "photos"].append(float(match_precision(*features, cells, pixels)))
     encoder.train()
-    return {f"precision_{kind}": float(np.mean(values)) for kind, values in precision.items()}
+    return {f"precision_{kind}": float(np.mean(values)) for kind, values in precision.items() if values}
 
 
-def _validation_pairs(rooms: list[RoomViews], config: PretrainConfig) -> list[Pair]:
+def _validation_pairs(rooms: list[SceneViews], config: PretrainConfig) -> list[Pair]:
     rng = np.random.default_rng(config.first_seed)
     size = (config.height, config.width)
-    return [room_pair(rooms, rng, config.max_frame_gap) for _ in range(VALIDATION_PAIRS[0])] + [
+    room_pairs = VALIDATION_PAIRS[0] if rooms else 0
+    return [scene_pair(rooms, rng, config.max_frame_gap) for _ in range(room_pairs)] + [
         photo_pair(rng, size) for _ in range(VALIDATION_PAIRS[1])
     ]
 
 
-def _record(run: _Run, rooms: list[RoomViews], config: PretrainConfig) -> dict:
+def _draw_pairs(run: _Run, scenes: list[SceneViews], rooms: range, scans: range) -> list[Pair]:
+    """The step's scene pairs (each from the scans with probability --real-share when there
+    are both) and photograph pairs."""
+    config = run.config
+    pools = [scans if not rooms or (scans and run.rng.random() < config.real_share) else rooms
+             for _ in range(config.room_pairs)]  # fmt: skip
+    pairs = [scene_pair(scenes, run.rng, config.max_frame_gap, among=pool) for pool in pools]
+    return pairs + [photo_pair(run.rng, (config.height, config.width)) for _ in range(config.photo_pairs)]
+
+
+def _command(processes: Processes, arguments: list[str] | None) -> str | None:
+    if arguments is None:
+        return None
+    launcher = ["torchrun", f"--nproc-per-node={processes.count}", "-m", "scrpriors"] if processes.count > 1 else []
+    return shlex.join([*(launcher or ["scrpriors"]), *arguments])
+
+
+def _new_session(run: _Run, config: PretrainConfig, device: torch.device, arguments: list[str] | None) -> dict:
+    """The record of this invocation: how it was run, from which step, on which schedule."""
     return {
-        "what": "ACE-architecture encoder pre-trained by scrpriors (fp16 state dict, ACE key names)",
-        "command": shlex.join(["scrpriors", *sys.argv[1:]]),
-        "steps": run.step,
-        "wall_time_hours": round(run.seconds / 3600, 3),
+        "command": _command(run.processes, arguments),
+        "date": str(date.today()),
         "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
         "torch": str(torch.__version__),
-        "date": str(date.today()),
-        "data": {
-            "procedural_rooms": len(rooms),
-            "room_seeds": [rooms[0].seed, rooms[-1].seed],
-            "frames_per_room": config.frames_per_room,
-            "image_size": [config.width, config.height],
-            "photographs": list(PHOTOS),
-            "seven_scenes_used": False,
+        "device": str(device),
+        "processes": run.processes.count,
+        "from_step": run.step,
+        "to_step": run.step,
+        "wall_time_hours": 0.0,
+        "schedule": {
+            "lr": config.lr,
+            "head_lr": config.head_lr,
+            "warmup_steps": config.warmup_steps,
+            "steps": config.steps,
+            "shape": "linear warm-up, then linear decay to 0 at 'steps'",
         },
-        "config": asdict(config),
-        "validation": run.history[-1] if run.history else None,
-        "validation_at_start": run.history[0] if run.history else None,
+        "config": {name: _plain(value) for name, value in asdict(config).items()},
     }
 
 
-def _save(run: _Run, out: Path, rooms: list[RoomViews], config: PretrainConfig) -> Path:
-    write_atomically(out / "checkpoint.pt", lambda path: torch.save(run.state(), path))
+def _record(run: _Run, scenes: list[SceneViews], config: PretrainConfig) -> dict:
+    rooms = [scene.name for scene in scenes[: config.rooms]]
+    scans = [
+        {"folder": scene.name, "layout": detect_layout(Path(scene.name)), "views": len(scene.gray)}
+        for scene in scenes[config.rooms :]
+    ]
+    return {
+        "what": "ACE-architecture encoder pre-trained by scrpriors (fp16 state dict, ACE key names)",
+        "command": run.sessions[-1]["command"],
+        "steps": run.step,
+        "wall_time_hours": round(run.seconds / 3600, 3),
+        "data": {
+            "procedural_rooms": len(rooms),
+            "room_seeds": [int(rooms[0].split()[-1]), int(rooms[-1].split()[-1])] if rooms else [],
+            "frames_per_room": config.frames_per_room,
+            "real_scans": scans,
+            "real_share": config.real_share if scans and rooms else (1.0 if scans else 0.0),
+            "image_size": [config.width, config.height],
+            "photographs": list(PHOTOS),
+            "seven_scenes_used": any(scan["layout"] in SEVEN_SCENES_LAYOUTS for scan in scans),
+        },
+        "config": {name: _plain(value) for name, value in asdict(config).items()},
+        "validation": run.history[-1] if run.history else None,
+        "validation_at_start": run.history[0] if run.history else None,
+        "runs": run.sessions,
+    }
+
+
+def _save(run: _Run, out: Path, scenes: list[SceneViews], config: PretrainConfig) -> Path:
+    """Write checkpoint, weights and record on the main process; every process must call it."""
+    rng_by_rank = distributed.gather(run.rng_state(), run.processes)
+    digests = distributed.gather(weights_digest(run.encoder), run.processes)
+    if len(set(digests)) > 1:
+        raise RuntimeError(f"the {len(digests)} processes hold different encoder weights at step {run.step}")
+    if not run.processes.is_main:
+        return out / "encoder.pt"
+    write_atomically(out / "checkpoint.pt", lambda path: torch.save(run.state(rng_by_rank), path))
     weights = {name: tensor.half() for name, tensor in run.encoder.state_dict().items()}
     write_atomically(out / "encoder.pt", lambda path: torch.save(weights, path))
-    write_text_atomically(out / "encoder.json", json.dumps(_record(run, rooms, config), indent=2) + "\n")
+    write_text_atomically(out / "encoder.json", json.dumps(_record(run, scenes, config), indent=2) + "\n")
     return out / "encoder.pt"
 
 
-def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) -> PretrainResult:
-    """Train (or resume training) in `out`; writes checkpoint.pt, encoder.pt and encoder.json."""
+def pretrain_encoder(
+    out: Path, config: PretrainConfig, device: torch.device, arguments: list[str] | None = None
+) -> PretrainResult:
+    """Train (or resume training) in `out`; writes checkpoint.pt, encoder.pt and encoder.json.
+
+    Under `torchrun` every process runs this; they train one model together. `arguments`
+    (those after `scrpriors`) make the record's command; None when called from Python."""
     out = Path(out)
     check_output_file(out / "checkpoint.pt", "the run's checkpoints")
     if config.width % OUTPUT_STRIDE or config.height % OUTPUT_STRIDE:
         raise ValueError(
             f"--width and --height must be multiples of {OUTPUT_STRIDE}, not {config.width}x{config.height}"
         )
+    scan_frames = select_scan_frames(config.scenes, config)
+    processes, device = distributed.join(device)
+    try:
+        return _train(out, config, device, processes, scan_frames, arguments)
+    finally:
+        distributed.leave(processes)
+
+
+def _train(
+    out: Path,
+    config: PretrainConfig,
+    device: torch.device,
+    processes: Processes,
+    scan_frames: dict,
+    arguments: list[str] | None,
+) -> PretrainResult:
     seeds = list(range(config.first_seed, config.first_seed + config.rooms))
+    first_held_out = config.first_seed + config.rooms
+    # The main process renders and reads first, so that the others find everything cached.
+    if not processes.is_main:
+        distributed.gather(None, processes)
     rooms = load_rooms(out / "views", seeds, config)
-    held_out = load_rooms(out / "views", [seeds[-1] + 1 + i for i in range(config.validation_rooms)], config)
+    held_out = load_rooms(out / "views", list(range(first_held_out, first_held_out + config.validation_rooms)), config)
+    scenes = rooms + read_scans(scan_frames, out / "views", config)
+    if processes.is_main:
+        distributed.gather(None, processes)
+    room_range, scan_range = range(len(rooms)), range(len(rooms), len(scenes))
     validation = _validation_pairs(held_out, config)
-    run = _Run(rooms, config)
+    run = _Run(scenes, config, processes)
     # On the device before restoring, so that the optimizer's saved moments follow the
     # parameters there, whichever device the checkpoint was written on.
     run.encoder.to(device, memory_format=torch.channels_last)
@@ -216,30 +337,39 @@ def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) ->
     if checkpoint.is_file():
         run.restore(torch.load(checkpoint, map_location="cpu", weights_only=True), checkpoint)
         logger.info("resuming from step %d of %d (%s)", run.step, config.steps, checkpoint)
-    if not run.history:
+    if not run.history and processes.is_main:
         run.history.append({"step": 0, **_validate(run.encoder, validation, device)})
+    run.sessions.append(_new_session(run, config, device, arguments))
     clock = RunClock(run.seconds, config.checkpoint_minutes, config.max_minutes)
-    size = (config.height, config.width)
-    progress = tqdm(total=config.steps, initial=run.step, desc="pretrain", unit="step", disable=None)
+    parameters = [*run.encoder.parameters(), *run.heads.parameters()]
+    progress = tqdm(
+        total=config.steps, initial=run.step, desc="pretrain", unit="step", disable=None if processes.is_main else True
+    )
+
+    saved = False
 
     def save() -> None:
+        nonlocal saved
+        saved = True
         run.seconds = clock.saved()
-        _save(run, out, rooms, config)
+        run.sessions[-1]["to_step"] = run.step
+        run.sessions[-1]["wall_time_hours"] = round((run.seconds - clock.seconds_before) / 3600, 3)
+        _save(run, out, scenes, config)
 
     try:
         while run.step < config.steps:
             lr = run.set_learning_rate()
-            pairs = [room_pair(rooms, run.rng, config.max_frame_gap) for _ in range(config.room_pairs)]
-            pairs += [photo_pair(run.rng, size) for _ in range(config.photo_pairs)]
+            pairs = _draw_pairs(run, scenes, room_range, scan_range)
             descriptor, coordinate = _step_losses(run, pairs, device)
             loss = descriptor + config.coordinate_weight * coordinate
             check_finite(loss.item(), run.step, "pre-training", "a lower --lr or --head-lr, or another --seed")
             run.optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            distributed.average_gradients(parameters, processes)
             run.optimizer.step()
             run.step += 1
             progress.update()
-            if run.step % 50 == 0:
+            if run.step % 50 == 0 and processes.is_main:
                 progress.set_postfix(descriptor=f"{descriptor.item():.3f}", coordinate_m=f"{coordinate.item():.3f}")
                 logger.info(
                     "step %d lr %.2e descriptor %.4f coordinate %.4f m",
@@ -248,21 +378,29 @@ def pretrain_encoder(out: Path, config: PretrainConfig, device: torch.device) ->
                     descriptor.item(),
                     coordinate.item(),
                 )
-            if run.step % config.validate_every == 0 or run.step == config.steps:
+            if (run.step % config.validate_every == 0 or run.step == config.steps) and processes.is_main:
                 losses = {"descriptor_loss": descriptor.item(), "coordinate_m": coordinate.item()}
                 run.history.append({"step": run.step, **losses, **_validate(run.encoder, validation, device)})
                 logger.info("validation %s", run.history[-1])
-            out_of_time = clock.out_of_time()
-            if clock.checkpoint_due() or out_of_time or run.step == config.steps:
+            checkpoint_due, out_of_time = distributed.main_decides(
+                (clock.checkpoint_due(), clock.out_of_time()), processes, device
+            )
+            if checkpoint_due or out_of_time or run.step == config.steps:
                 save()
                 if out_of_time:
                     logger.warning("stopping at step %d after --max-minutes; run again to resume", run.step)
                     break
     except KeyboardInterrupt:
-        save()
+        # Several processes cannot agree on a checkpoint once interrupted: they keep the last one.
+        if processes.count == 1:
+            save()
         raise
     progress.close()
-    if run.step == 0 or not (out / "encoder.pt").is_file():
-        _save(run, out, rooms, config)
-    latest = run.history[-1]
-    return PretrainResult(out / "encoder.pt", out / "encoder.json", run.step, latest.get("precision_rooms", 0.0))
+    if not saved:
+        # A finished run started again writes only what is missing, decided by one process for all.
+        (missing,) = distributed.main_decides((not (out / "encoder.pt").is_file(),), processes, device)
+        if missing:
+            save()
+    latest = run.history[-1] if run.history else {}
+    precision = latest.get("precision_rooms", 0.0)
+    return PretrainResult(out / "encoder.pt", out / "encoder.json", run.step, precision, weights_digest(run.encoder))
