@@ -6,7 +6,7 @@ folder format (depth registered to RGB), as a user would prepare them. Rows of e
 runs (other priors or encoders) are kept in OUT/results.json and printed with the new ones.
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
-        [--encoder random:0 | dense-sift | FILE] [--iterations N] [--cycle-beta1]
+        [--encoder random:0 | dense-sift | FILE] [--iterations N] [--short-side PX] [--cycle-beta1]
 
 AdamW's beta1 stays at 0.9 (ACE's choice, the package default since it measured 83.4 % against
 82.0 %); --cycle-beta1 cycles it against the one-cycle learning rate (PyTorch's default).
@@ -33,6 +33,7 @@ from scrpriors.localize.localizer import LocalizeConfig, localize_scene
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import config_from_preset
 from scrpriors.mapping.trainer import map_scene
+from scrpriors.nets.image_input import SHORT_SIDE
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 PRIORS = ("none", "laplace-nll", "laplace-wd", "rgbd-laplace", "dsac-rgbd")
@@ -51,6 +52,7 @@ def add_mapping_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/redkitchen-b100"))
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--iterations", type=int, default=None, help="override the preset's mapping iterations")
+    parser.add_argument("--short-side", type=int, default=None, help="override the image short side (ACE: 480)")
 
 
 def main() -> None:
@@ -69,10 +71,12 @@ def main() -> None:
     rows = []
     for prior in args.priors:
         overrides = {"prior": prior, "encoder": args.encoder, "iterations": args.iterations}
+        overrides["short_side"] = args.short_side
         config = config_from_preset(args.preset, **overrides, cycle_beta1=args.cycle_beta1)
         encoder_stem = Path(config.encoder).stem.replace(":", "")
         beta1 = "cycled" if config.cycle_beta1 else "fixed"
         suffix = ".cycled-beta1" if config.cycle_beta1 else ""
+        suffix += "" if config.short_side == SHORT_SIDE else f".short{config.short_side}"
         map_path = args.out / f"{prior}.{encoder_stem}.{config.iterations}{suffix}.map.pt"
         start = time.perf_counter()
         result = map_scene(mapping_scene, map_path, config)
@@ -89,6 +93,7 @@ def main() -> None:
                     "map_minutes": map_seconds / 60,
                     "iterations": result.iterations,
                     "buffer_size": config.buffer_size,
+                    "short_side": config.short_side,
                     "5cm5deg": summary.percent_within["5cm/5deg"],
                     "10cm5deg": summary.percent_within["10cm/5deg"],
                     "median_cm": summary.median_translation_m * 100,
@@ -102,7 +107,7 @@ def main() -> None:
 
     def key(row: dict) -> tuple:
         # Rows from before the buffer column were all mapped with the cpu preset's 1M features.
-        setting = row["iterations"], row.get("buffer_size", 1_000_000)
+        setting = row["iterations"], row.get("buffer_size", 1_000_000), row.get("short_side", SHORT_SIDE)
         return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), *setting
 
     measured = {key(r) for r in rows}
@@ -112,13 +117,15 @@ def main() -> None:
         f"\nRedKitchen b100, preset {args.preset}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} threads, {date.today()}\n"
     )
-    header = ["prior", "solver", "mapping min", "iterations", "buffer", "5cm/5deg %", "10cm/5deg %", "median cm / deg"]
+    header = ["prior", "solver", "mapping min", "iterations", "buffer", "short side"]
+    header += ["5cm/5deg %", "10cm/5deg %", "median cm / deg"]
     header += ["reloc ms/frame", "encoder", "beta1"]
     print("| " + " | ".join(header) + " |")
     print("|---" * len(header) + "|")
     for r in rows:
         cells = [r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
-        cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", f"{r['5cm5deg']:.1f}"]
+        cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", str(r.get("short_side", SHORT_SIDE))]
+        cells += [f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}", f"{r['median_cm']:.1f} / {r['median_deg']:.2f}", f"{r['reloc_ms']:.0f}"]
         cells += [r["encoder"], r.get("beta1", "cycled")]
         print("| " + " | ".join(cells) + " |")

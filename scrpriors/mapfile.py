@@ -42,13 +42,13 @@ def _stored_state(head: Head) -> dict[str, torch.Tensor]:
     }
 
 
-def save_map(path: Path, head: Head, encoder: EncoderIdentity, config: dict) -> Path:
+def save_map(path: Path, head: Head, encoder: EncoderIdentity, config: dict, short_side: int = SHORT_SIDE) -> Path:
     payload = {
         "format": FORMAT,
         "version": VERSION,
         "head": _stored_state(head),
         "encoder": asdict(encoder),
-        "image": {"mean": IMAGE_MEAN, "std": IMAGE_STD, "short_side": SHORT_SIDE, "gray": True},
+        "image": {"mean": IMAGE_MEAN, "std": IMAGE_STD, "short_side": short_side, "gray": True},
         "config": config,
     }
     return write_atomically(path, lambda tmp: torch.save(payload, tmp))

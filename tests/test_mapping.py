@@ -215,3 +215,18 @@ def test_a_map_with_nan_weights_is_refused_when_loaded(tmp_path):
     save_map(tmp_path / "nan.pt", head, EncoderIdentity("scrpriors", "0" * 64), {})
     with pytest.raises(ValueError, match="nan.pt: the head's weights hold NaN"):
         load_map(tmp_path / "nan.pt")
+
+
+def test_the_map_keeps_its_short_side_and_localize_uses_it(data_dir, tmp_path):
+    from scrpriors.cli import main
+    from scrpriors.localize.localizer import ScenePredictor
+
+    map_path = tmp_path / "small.map.pt"
+    options = ["--frames", "every:250", "--buffer-size", "4096", "--batch-size", "512", "--iterations", "5"]
+    scene = str(data_dir / "7scenes-redkitchen")
+    assert main(["map", scene, str(map_path), *options, "--short-side", "240"]) == 0
+    assert load_map(map_path).short_side == 240 and load_map(map_path).config["short_side"] == 240
+    frame = load_scene(scene, frames="every:250").frames[0]
+    pixels_n2, _, intrinsics = ScenePredictor(map_path).predict(frame)
+    assert (intrinsics.width, intrinsics.height, intrinsics.fx) == (320, 240, 262.5)
+    assert len(pixels_n2) == 40 * 30

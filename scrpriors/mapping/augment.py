@@ -9,7 +9,7 @@ import numpy as np
 
 from scrpriors.geometry import Intrinsics, invert_pose, rotation_about_z
 from scrpriors.mapping.config import MappingConfig
-from scrpriors.nets.image_input import SHORT_SIDE, crop_to_stride
+from scrpriors.nets.image_input import crop_to_stride
 
 
 @dataclass
@@ -32,14 +32,14 @@ def augment_view(
     config: MappingConfig,
     rng: np.random.Generator,
 ) -> AugmentedView:
-    """Rescale (shorter side 480 x U(min, max)), rotate in-plane about the principal point,
+    """Rescale (shorter side `config.short_side` x U(min, max)), rotate in-plane about the principal point,
     and jitter brightness and contrast.
 
     Rotating the image by theta about the principal point equals rotating the camera about
     its optical axis: world-to-camera becomes Rz(theta) @ world-to-camera.
     """
     height, width = gray_hw.shape
-    factor = SHORT_SIDE / min(height, width) * rng.uniform(config.aug_scale_min, config.aug_scale_max)
+    factor = config.short_side / min(height, width) * rng.uniform(config.aug_scale_min, config.aug_scale_max)
     k = intrinsics.scaled(factor)
     size = (k.width, k.height)
     gray = cv2.resize(gray_hw, size, interpolation=cv2.INTER_LINEAR)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from scrpriors.mapping.losses import LOSS_STRUCTURES
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.encoder import SHIPPED
+from scrpriors.nets.image_input import SHORT_SIDE
 from scrpriors.settings import check_order, check_settings, config_with_preset, setting
 
 DEFAULT_ENCODER = SHIPPED
@@ -41,6 +42,11 @@ class MappingConfig:
     max_lr: float = setting(0.005, "peak learning rate of the one-cycle schedule", above=0)
     cycle_beta1: bool = setting(
         False, "cycle AdamW's beta1 against the learning rate (PyTorch's one-cycle default; ACE keeps it at 0.9)"
+    )
+    short_side: int = setting(
+        SHORT_SIDE,
+        "images are resized to this many pixels on their shorter side (ACE: 480); the map keeps it",
+        minimum=64,
     )
     aug_scale_min: float = setting(2 / 3, "smallest random image rescaling", above=0)
     aug_scale_max: float = setting(3 / 2, "largest random image rescaling", above=0)

@@ -249,7 +249,7 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
         raise
     progress.close()
     training_seconds = time.perf_counter() - train_start
-    save_map(map_path, head.cpu(), encoder_identity, asdict(config))
+    save_map(map_path, head.cpu(), encoder_identity, asdict(config), config.short_side)
     work.remove()
     logger.info("map written to %s (%d iterations, %.0f s training)", map_path, iteration, training_seconds)
     return MappingResult(

@@ -49,14 +49,19 @@ def descriptor_loss(
 
 
 def match_precision(
-    features_a_chw: torch.Tensor, features_b_chw: torch.Tensor, cells_a_n: torch.Tensor, pixels_b_n2: torch.Tensor
+    features_a_chw: torch.Tensor,
+    features_b_chw: torch.Tensor,
+    cells_a_n: torch.Tensor,
+    pixels_b_n2: torch.Tensor,
+    tolerance_px: float = OUTPUT_STRIDE,
 ) -> torch.Tensor:
-    """Share of anchors whose most similar cell of B lies within one cell (8 px) of the match."""
+    """Share of anchors whose most similar cell of B lies within `tolerance_px` (default one
+    cell, 8 px) of the match."""
     anchors = F.normalize(features_a_chw.flatten(1).T[cells_a_n], dim=1)
     candidates = F.normalize(features_b_chw.flatten(1).T, dim=1)
     nearest = (anchors @ candidates.T).argmax(1)
     distance = _cell_distances(features_b_chw, pixels_b_n2).gather(1, nearest[:, None])[:, 0]
-    return (distance <= OUTPUT_STRIDE).float().mean()
+    return (distance <= tolerance_px).float().mean()
 
 
 def coordinate_loss(head: Head, features_chw: torch.Tensor, coords_n3: torch.Tensor) -> torch.Tensor:

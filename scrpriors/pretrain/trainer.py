@@ -245,7 +245,6 @@ def _new_session(run: _Run, config: PretrainConfig, device: torch.device, argume
 
 
 def _record(run: _Run, scenes: list[SceneViews], config: PretrainConfig) -> dict:
-    rooms = [scene.name for scene in scenes[: config.rooms]]
     scans = [
         {"folder": scene.name, "layout": detect_layout(Path(scene.name)), "views": len(scene.gray)}
         for scene in scenes[config.rooms :]
@@ -256,11 +255,11 @@ def _record(run: _Run, scenes: list[SceneViews], config: PretrainConfig) -> dict
         "steps": run.step,
         "wall_time_hours": round(run.seconds / 3600, 3),
         "data": {
-            "procedural_rooms": len(rooms),
-            "room_seeds": [int(rooms[0].split()[-1]), int(rooms[-1].split()[-1])] if rooms else [],
+            "procedural_rooms": config.rooms,
+            "room_seeds": [config.first_seed, config.first_seed + config.rooms - 1] if config.rooms else [],
             "frames_per_room": config.frames_per_room,
             "real_scans": scans,
-            "real_share": config.real_share if scans and rooms else (1.0 if scans else 0.0),
+            "real_share": config.real_share if scans and config.rooms else float(bool(scans)),
             "image_size": [config.width, config.height],
             "photographs": list(PHOTOS),
             "seven_scenes_used": any(scan["layout"] in SEVEN_SCENES_LAYOUTS for scan in scans),
