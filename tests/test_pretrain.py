@@ -112,9 +112,11 @@ def test_scan_targets_are_the_back_projected_points_of_its_depth(scannet_export)
     size, are where each cell's ray through the original image meets the surface."""
     from conftest import TILTED_PLANE
 
-    config = replace(TINY, rooms=0, scenes=(str(scannet_export()),), width=64, height=72)
-    (frames,) = select_scan_frames(config.scenes, config).values()
-    (scan,) = read_scans(select_scan_frames(config.scenes, config), scannet_export().parent / "cache", config)
+    root = scannet_export()
+    config = replace(TINY, rooms=0, scenes=(str(root),), width=64, height=72)
+    selected = select_scan_frames(config.scenes, config)
+    (frames,) = selected.values()
+    (scan,) = read_scans(selected, root.parent / "cache", config)
     assert scan.gray.shape == (5, 72, 64) and len(frames) == 5
     # 320x240 at 0.3 is 96x72: 16 columns are cut on each side.
     assert np.allclose(scan.intrinsics_f4[0], [90.0, 90.0, 0.55 * 320 * 0.3 - 16, 0.45 * 240 * 0.3])

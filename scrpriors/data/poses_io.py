@@ -25,7 +25,11 @@ def read_matrix(path: Path) -> np.ndarray:
 
 def read_cam_to_world(path: Path) -> np.ndarray:
     """A 4x4 camera-to-world pose file, checked to be a rigid transform."""
-    values = read_matrix(path)
+    return cam_to_world_from(read_matrix(path), path)
+
+
+def cam_to_world_from(values: np.ndarray, path: Path) -> np.ndarray:
+    """The numbers read from pose file `path` as a 4x4 pose, checked to be a rigid transform."""
     if values.size != 16:
         raise DatasetError(f"{path}: expected 16 numbers (a 4x4 pose), found {values.size}")
     return check_rigid(values.reshape(4, 4), path)

@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from scrpriors.data.images import image_size
-from scrpriors.data.poses_io import read_intrinsics, read_matrix
+from scrpriors.data.poses_io import cam_to_world_from, read_intrinsics, read_matrix
 from scrpriors.data.scene import DatasetError, DepthRegistration, DepthSource, Frame, Scene
-from scrpriors.geometry import check_rigid
 
 logger = logging.getLogger(__name__)
 
@@ -62,14 +61,12 @@ def read_scannet_export(folder: Path) -> Scene:
         if values.size == 16 and not np.isfinite(values).all():
             skipped += 1
             continue
-        if values.size != 16:
-            raise DatasetError(f"{pose_path}: expected 16 numbers (a 4x4 pose), found {values.size}")
         frames.append(
             Frame(
                 name=f"{number}.jpg",
                 image_path=colors[number],
                 intrinsics=color_intrinsics,
-                cam_to_world=check_rigid(values.reshape(4, 4), pose_path),
+                cam_to_world=cam_to_world_from(values, pose_path),
                 depth=DepthSource(depths[number], registration) if depths else None,
             )
         )

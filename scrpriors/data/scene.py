@@ -49,8 +49,11 @@ class Frame:
         """(H, W, 3) uint8 RGB image."""
         return read_rgb(self.image_path)
 
-    def load_depth_m(self) -> np.ndarray:
-        """(H, W) float32 depth in metres registered to the RGB image; 0 where invalid."""
+    def load_depth_m(self, onto: Intrinsics | None = None) -> np.ndarray:
+        """(H, W) float32 depth in metres registered to the RGB image; 0 where invalid.
+
+        `onto`: register a separate sensor's depth straight onto a resized or cropped RGB
+        image with these intrinsics (of the RGB image itself when None)."""
         if self.depth is None:
             raise DatasetError(f"{self.name}: this frame has no depth map")
         depth_m = read_depth_mm(self.depth.path).astype(np.float32) / 1000.0
@@ -58,7 +61,7 @@ class Frame:
             return depth_m
         from scrpriors.data.registration import register_depth
 
-        return register_depth(depth_m, self.depth.registration, self.intrinsics)
+        return register_depth(depth_m, self.depth.registration, onto or self.intrinsics)
 
 
 @dataclass(frozen=True)

@@ -78,6 +78,12 @@ def main_decides(flags: tuple[bool, ...], processes: Processes, device: torch.de
     return tuple(bool(flag) for flag in decided.tolist())
 
 
+def barrier(processes: Processes) -> None:
+    """Wait until every process has come here."""
+    if processes.count > 1:
+        dist.barrier()
+
+
 def gather(value: Any, processes: Processes) -> list[Any]:
     """Every process's `value`, in rank order (picklable values only)."""
     if processes.count == 1:

@@ -12,9 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically
-from scrpriors.data.images import read_depth_mm
 from scrpriors.data.loader import load_scene
-from scrpriors.data.registration import register_depth
 from scrpriors.data.scene import DatasetError, Frame, Scene
 from scrpriors.geometry import Intrinsics
 from scrpriors.nets.image_input import to_gray
@@ -58,8 +56,7 @@ def _depth_m(frame: Frame, view: Intrinsics, resized: tuple[int, int], crop: tup
     the colour image would leave holes between its pixels that a resize then picks up."""
     if frame.depth.registration is None:
         return cv2.resize(frame.load_depth_m(), resized, interpolation=cv2.INTER_NEAREST)[crop]
-    depth_m = read_depth_mm(frame.depth.path).astype(np.float32) / 1000.0
-    return register_depth(depth_m, frame.depth.registration, view)
+    return frame.load_depth_m(onto=view)
 
 
 def _training_view(frame: Frame, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -319,12 +319,12 @@ def _train(
     first_held_out = config.first_seed + config.rooms
     # The main process renders and reads first, so that the others find everything cached.
     if not processes.is_main:
-        distributed.gather(None, processes)
+        distributed.barrier(processes)
     rooms = load_rooms(out / "views", seeds, config)
     held_out = load_rooms(out / "views", list(range(first_held_out, first_held_out + config.validation_rooms)), config)
     scenes = rooms + read_scans(scan_frames, out / "views", config)
     if processes.is_main:
-        distributed.gather(None, processes)
+        distributed.barrier(processes)
     room_range, scan_range = range(len(rooms)), range(len(rooms), len(scenes))
     validation = _validation_pairs(held_out, config)
     run = _Run(scenes, config, processes)
