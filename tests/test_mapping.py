@@ -45,7 +45,7 @@ def test_map_localizes_frames_it_was_not_made_from(data_dir, tmp_path):
 
 
 def _head_state(path):
-    return load_map(path).head.state_dict()
+    return load_map(path).heads[0].state_dict()
 
 
 def _interrupt_mapping(monkeypatch, scene, map_path, config, at_call):
@@ -191,17 +191,21 @@ def test_map_file_keeps_far_coordinates_in_fp32_and_weights_in_fp16(tmp_path):
 
     utm = torch.tensor([447_123.37, 5_411_987.61, 101.25])
     head = Head(utm, 1)
-    save_map(tmp_path / "utm.pt", head, EncoderIdentity("scrpriors", "0" * 64), {})
-    loaded = load_map(tmp_path / "utm.pt").head
+    save_map(tmp_path / "utm.pt", [head], EncoderIdentity("scrpriors", "0" * 64), {})
+    loaded = load_map(tmp_path / "utm.pt").heads[0]
     for key, value in head.named_buffers():
         assert torch.equal(loaded.get_buffer(key), value), f"{key} is stored in fp32, as trained"
     for key, value in head.named_parameters():
         assert torch.equal(loaded.get_parameter(key), value.detach().half().float()), key
     near = Head(torch.tensor([101.3, -20.7, 1.2]), 1)
-    save_map(tmp_path / "near.pt", near, EncoderIdentity("scrpriors", "0" * 64), {})
+    save_map(tmp_path / "near.pt", [near], EncoderIdentity("scrpriors", "0" * 64), {})
     payload = torch.load(tmp_path / "near.pt", weights_only=True)
-    torch.save({**payload, "head": {k: v.half() for k, v in payload["head"].items()}}, tmp_path / "old.pt")
-    assert torch.allclose(load_map(tmp_path / "old.pt").head.mean, near.mean, atol=0.05), "old fp16 maps load"
+    version_1 = {key: value for key, value in payload.items() if key not in ("heads", "global", "clusters")}
+    version_1 |= {"version": 1, "head": {k: v.half() for k, v in payload["heads"][0].items()}}
+    torch.save(version_1, tmp_path / "old.pt")
+    old = load_map(tmp_path / "old.pt")
+    assert torch.allclose(old.heads[0].mean, near.mean, atol=0.05), "version-1 maps with an fp16 mean load"
+    assert old.global_descriptor is None and old.cluster_centres_k3 is None
 
 
 def test_a_map_with_nan_weights_is_refused_when_loaded(tmp_path):
@@ -212,7 +216,7 @@ def test_a_map_with_nan_weights_is_refused_when_loaded(tmp_path):
     head = Head(torch.zeros(3), 1)
     with torch.no_grad():
         head.fc3.weight[0] = float("nan")
-    save_map(tmp_path / "nan.pt", head, EncoderIdentity("scrpriors", "0" * 64), {})
+    save_map(tmp_path / "nan.pt", [head], EncoderIdentity("scrpriors", "0" * 64), {})
     with pytest.raises(ValueError, match="nan.pt: the head's weights hold NaN"):
         load_map(tmp_path / "nan.pt")
 

@@ -88,12 +88,12 @@ def test_official_head_state_dict_loads_and_matches_conv_forward():
 def test_map_file_round_trip_and_bare_ace_head(tmp_path):
     head = Head.from_state_dict(official_head_state())
     _, identity = load_encoder("random:3")
-    path = save_map(tmp_path / "scene.map.pt", head, identity, {"prior": "none"})
+    path = save_map(tmp_path / "scene.map.pt", [head], identity, {"prior": "none"})
     loaded = load_map(path)
     assert loaded.encoder == identity and loaded.config == {"prior": "none"}
     features = torch.randn(5, 512)
     with torch.no_grad():
-        torch.testing.assert_close(loaded.head(features), head(features))
+        torch.testing.assert_close(loaded.heads[0](features), head(features))
     bare = tmp_path / "ace_head.pt"
     torch.save(official_head_state(), bare)
     assert load_map(bare).encoder is None

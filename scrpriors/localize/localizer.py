@@ -14,18 +14,14 @@ from tqdm import tqdm
 from scrpriors.data.scene import Frame, Scene
 from scrpriors.eval.metrics import AccuracySummary, summarise
 from scrpriors.geometry import Intrinsics, pose_errors
+from scrpriors.global_features.descriptor import FILE
 from scrpriors.localize.pose_file import pose_line, write_pose_file
-from scrpriors.localize.ransac import RansacConfig, estimate_pose
+from scrpriors.localize.ransac import PoseEstimate, RansacConfig, estimate_pose
 from scrpriors.mapfile import load_map
 from scrpriors.nets.encoder import load_encoder
-from scrpriors.nets.image_input import (
-    SHORT_SIDE,
-    crop_to_stride,
-    feature_pixels,
-    normalise,
-    resize_to_short_side,
-    to_gray,
-)
+from scrpriors.nets.global_input import head_input
+from scrpriors.nets.head import Head
+from scrpriors.nets.image_input import SHORT_SIDE, image_features
 from scrpriors.output_paths import check_output_file
 from scrpriors.runtime import inference_context, resolve_device
 from scrpriors.settings import setting
@@ -36,6 +32,9 @@ class LocalizeConfig:
     """How `localize` estimates query poses."""
 
     encoder: str | None = setting(None, "encoder weights; default: the one the map records")
+    global_features: str | None = setting(
+        None, "the queries' features.npy, for a GLACE map trained on global features from a file"
+    )
     device: str = setting("auto", "'cpu', 'cuda', or 'auto' (CUDA when present)")
     ransac: RansacConfig = field(default_factory=RansacConfig)
 
@@ -63,12 +62,13 @@ class LocalizationResult:
 
 
 class ScenePredictor:
-    """A map with its encoder: scene coordinates for any frame."""
+    """A map with its encoder: scene coordinates for any frame, from each of the map's heads."""
 
     def __init__(self, map_path: Path, encoder: str | None = None, device: str = "auto") -> None:
         self.device = resolve_device(device)
         self.scene_map = load_map(map_path)
-        self.scene_map.head.to(self.device).eval()
+        for head in self.scene_map.heads:
+            head.to(self.device).eval()
         self.encoder = self._encoder(encoder).to(self.device, memory_format=torch.channels_last)
 
     def _encoder(self, override: str | None) -> nn.Module:
@@ -83,16 +83,45 @@ class ScenePredictor:
             )
         return encoder
 
+    def predict_heads(
+        self, frame: Frame, global_d: torch.Tensor | None = None
+    ) -> tuple[np.ndarray, list[np.ndarray], Intrinsics]:
+        """(N, 2) pixels, (N, 3) world coordinates from each head, and the intrinsics of the
+        resized image the pixels refer to. `global_d` is the frame's descriptor from a
+        features.npy; a map with the pooled descriptor computes its own."""
+        features, pixels_n2, intrinsics = image_features(
+            self.encoder, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side
+        )
+        descriptor = self.scene_map.global_descriptor
+        if descriptor is not None and global_d is None:
+            global_d = descriptor.from_features(features)[0]
+        coords = [head_coordinates(head, features, global_d) for head in self.scene_map.heads]
+        return pixels_n2, coords, intrinsics
+
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
         """(N, 2) pixels, (N, 3) world coordinates, and the intrinsics of the resized image
-        those pixels refer to."""
-        head, short_side = self.scene_map.head, self.scene_map.short_side
-        return predict_coordinates(self.encoder, head, frame.load_rgb(), frame.intrinsics, self.device, short_side)
+        those pixels refer to; for a map with one head and no descriptor file."""
+        if len(self.scene_map.heads) > 1:
+            raise ValueError("this map is an ensemble of heads; a pose decides which head sees a frame (localize)")
+        pixels_n2, (coords_n3,), intrinsics = self.predict_heads(frame)
+        return pixels_n2, coords_n3, intrinsics
+
+
+def head_coordinates(head: Head, features_1chw: torch.Tensor, global_d: torch.Tensor | None = None) -> np.ndarray:
+    """(h * w, 3) world coordinates of one image's (1, C, h, w) features; a GLACE head also
+    takes the image's (D,) global descriptor, without training noise."""
+    with inference_context(features_1chw.device):
+        if global_d is None:
+            coords_b3hw = head.predict_map(features_1chw)
+            return coords_b3hw[0].float().reshape(3, -1).T.cpu().numpy()
+        local_nc = features_1chw[0].flatten(1).T
+        coords_n3 = head(head_input(local_nc, global_d.to(local_nc.device).expand(len(local_nc), -1)))
+        return coords_n3.float().cpu().numpy()
 
 
 def predict_coordinates(
     encoder: nn.Module,
-    head: nn.Module,
+    head: Head,
     rgb_hw3: np.ndarray,
     intrinsics: Intrinsics,
     device: torch.device,
@@ -100,14 +129,13 @@ def predict_coordinates(
 ) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
     """Scene coordinates of an image as ACE predicts them: (N, 2) pixels, (N, 3) world
     coordinates, and the intrinsics of the resized image those pixels refer to."""
-    gray, intrinsics = resize_to_short_side(to_gray(rgb_hw3), intrinsics, short_side)
-    gray = crop_to_stride(gray)
-    intrinsics = intrinsics.with_size(gray.shape[1], gray.shape[0])
-    with inference_context(device):
-        features = encoder(normalise(gray).to(device, memory_format=torch.channels_last))
-        coords_b3hw = head.predict_map(features)
-    coords_n3 = coords_b3hw[0].float().reshape(3, -1).T.cpu().numpy()
-    return feature_pixels(*gray.shape), coords_n3, intrinsics
+    features, pixels_n2, intrinsics = image_features(encoder, rgb_hw3, intrinsics, device, short_side)
+    return pixels_n2, head_coordinates(head, features), intrinsics
+
+
+def most_inliers(estimates: list[PoseEstimate]) -> PoseEstimate:
+    """An ensemble's pose: the estimate of the head with the most RANSAC inliers (the first on a tie)."""
+    return max(estimates, key=lambda estimate: estimate.inliers)
 
 
 def localize_scene(
@@ -117,11 +145,24 @@ def localize_scene(
     if poses_out is not None:
         check_output_file(poses_out, "the pose file")
     predictor = ScenePredictor(map_path, config.encoder, config.device)
+    descriptor = predictor.scene_map.global_descriptor
+    global_fd = None
+    if descriptor is not None and descriptor.source == FILE:
+        global_fd = descriptor.read_file(
+            None if config.global_features is None else Path(config.global_features), len(scene)
+        )
+    elif config.global_features is not None:
+        raise ValueError(
+            f"--global-features {config.global_features}: this map computes its own global descriptors "
+            "(or has none); leave the option out"
+        )
     results = []
-    for frame in tqdm(scene.frames, desc="localize", unit="img", leave=False, disable=None):
+    for index, frame in enumerate(tqdm(scene.frames, desc="localize", unit="img", leave=False, disable=None)):
         start = time.perf_counter()
-        pixels_n2, coords_n3, intrinsics = predictor.predict(frame)
-        estimate = estimate_pose(pixels_n2, coords_n3, intrinsics, config.ransac)
+        pixels_n2, coords, intrinsics = predictor.predict_heads(frame, None if global_fd is None else global_fd[index])
+        estimate = most_inliers(
+            [estimate_pose(pixels_n2, coords_n3, intrinsics, config.ransac) for coords_n3 in coords]
+        )
         seconds = time.perf_counter() - start
         errors = (float("nan"), float("nan"))
         if frame.cam_to_world is not None:

@@ -37,6 +37,8 @@ class TrainingBuffer:
     world_to_cam_m34: torch.Tensor
     cam_to_world_m34: torch.Tensor
     calibration_m33: torch.Tensor
+    frame_m: torch.Tensor
+    """(M,) index of the scene frame each view was augmented from (GLACE's global descriptor)."""
 
     def __len__(self) -> int:
         return self.features_nc.shape[0]
@@ -86,7 +88,7 @@ def build_buffer(
     pixels_n2 = torch.empty((size, 2))
     view_n = torch.empty(size, dtype=torch.int64)
     depth_n = torch.zeros(size) if use_depth else None
-    world_to_cam, cam_to_world, calibration = [], [], []
+    world_to_cam, cam_to_world, calibration, frame_m = [], [], [], []
     filled = 0
     progress = tqdm(total=size, desc="buffer", unit="feat", unit_scale=True, leave=False, disable=None)
     with inference_context(device):
@@ -109,6 +111,7 @@ def build_buffer(
                 world_to_cam.append(invert_pose(view.cam_to_world)[:3])
                 cam_to_world.append(view.cam_to_world[:3])
                 calibration.append(view.intrinsics.matrix)
+                frame_m.append(frame_index)
                 filled += take
                 progress.update(take)
                 if filled >= size:
@@ -120,5 +123,12 @@ def build_buffer(
         return torch.from_numpy(np.stack(matrices)).float()
 
     return TrainingBuffer(
-        features_nc, pixels_n2, view_n, depth_n, stack(world_to_cam), stack(cam_to_world), stack(calibration)
+        features_nc,
+        pixels_n2,
+        view_n,
+        depth_n,
+        stack(world_to_cam),
+        stack(cam_to_world),
+        stack(calibration),
+        torch.tensor(frame_m, dtype=torch.int64),
     )

@@ -4,14 +4,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from scrpriors.global_features.descriptor import POOLED
 from scrpriors.mapping.losses import LOSS_STRUCTURES
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.encoder import SHIPPED
+from scrpriors.nets.global_input import GLOBAL_NOISE_STD
 from scrpriors.nets.image_input import SHORT_SIDE
-from scrpriors.settings import check_order, check_settings, config_with_preset, setting
+from scrpriors.settings import check_order, check_settings, config_with_preset, option_name, setting
 
 DEFAULT_ENCODER = SHIPPED
 """Maps use the encoder weights shipped in the package unless told otherwise."""
+
+
+HEADS = ("ace", "glace")
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,28 @@ class MappingConfig:
     aug_brightness: float = setting(0.1, "brightness jitter (factor in 1 +- this)", minimum=0, maximum=0.9)
     aug_contrast: float = setting(0.1, "contrast jitter (factor in 1 +- this)", minimum=0, maximum=0.9)
     num_head_blocks: int = setting(1, "extra residual blocks in the head", minimum=0)
+    head: str = setting(
+        "ace",
+        "'ace', or 'glace': each image's global descriptor joins the local features (GLACE, 768-wide head)",
+        choices=HEADS,
+    )
+    global_features: str = setting(
+        POOLED,
+        "--head glace's descriptors: 'pooled' (our encoder's features, pooled; no download) "
+        "or the mapping images' features.npy (one L2-normalised row per image, sorted order)",
+    )
+    global_noise: float = setting(GLOBAL_NOISE_STD, "std of GLACE's training noise on the global descriptor", minimum=0)
+    decoder_clusters: int = setting(
+        1,
+        "GLACE's position decoder: softmax over this many k-means centres of the cameras (1: the scene mean)",
+        minimum=1,
+    )
+    clusters: int = setting(
+        1,
+        "an ensemble: one head per k-means cluster of the mapping cameras, each with this budget; "
+        "localize keeps the pose with most inliers",
+        minimum=1,
+    )
     seed: int = setting(0, "seed of every random choice: same seed, same map", minimum=0)
     device: str = setting("auto", "'cpu', 'cuda', or 'auto' (CUDA when present)")
     checkpoint_seconds: float = setting(60.0, "seconds between resumable checkpoints (0: every iteration)", minimum=0)
@@ -63,6 +90,10 @@ class MappingConfig:
         check_settings(self)
         check_order(self, "aug_scale_min", "aug_scale_max")
         check_order(self, "batch_size", "buffer_size")
+        if self.head != "glace":
+            for name, default in (("global_features", POOLED), ("decoder_clusters", 1)):
+                if getattr(self, name) != default:
+                    raise ValueError(f"{option_name(name)} applies to GLACE maps only; add --head glace")
 
 
 PRESETS: dict[str, dict] = {

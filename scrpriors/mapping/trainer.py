@@ -16,14 +16,20 @@ from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically
 from scrpriors.data.scene import DatasetError, Scene
+from scrpriors.global_features.descriptor import FILE, POOLED, GlobalDescriptor
+from scrpriors.global_features.features_file import read_features_file
+from scrpriors.global_features.pooled import fit_pca, pool
 from scrpriors.mapfile import save_map
 from scrpriors.mapping.batch import ScrBatch, make_batch
 from scrpriors.mapping.buffer import TrainingBuffer, build_buffer
+from scrpriors.mapping.clusters import kmeans
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
 from scrpriors.mapping.priors import PRIORS, Prior, build_prior
-from scrpriors.nets.encoder import EncoderIdentity, load_encoder
-from scrpriors.nets.head import Head
+from scrpriors.nets.encoder import FEATURE_DIM, EncoderIdentity, load_encoder
+from scrpriors.nets.global_input import head_input
+from scrpriors.nets.head import GLACE_WIDTH, Head
+from scrpriors.nets.image_input import image_features
 from scrpriors.output_paths import check_output_file
 from scrpriors.priors.depth_prior import load_depth_prior
 from scrpriors.resumable import WorkFolder, check_finite
@@ -31,14 +37,31 @@ from scrpriors.runtime import autocast, resolve_device
 
 logger = logging.getLogger(__name__)
 
-BUFFER, STATE = "buffer.pt", "state.pt"
-"""The work folder's files: the training buffer, written once, and the training state."""
+BUFFER, STATE, HEAD, DESCRIPTORS = "buffer.pt", "state.pt", "head.pt", "descriptors.pt"
+"""The work folder's files: the training buffer, written once, the training state, an
+ensemble's finished heads, and a GLACE map's global descriptors."""
+
+
+@dataclass(frozen=True)
+class _Part:
+    """One head of the map: the only one, or head `index` of an ensemble of `count`."""
+
+    index: int
+    count: int
+
+    def file(self, name: str) -> str:
+        """The work-folder file of this head: buffer-2.pt for head 2 of an ensemble."""
+        if self.count == 1:
+            return name
+        stem, suffix = name.split(".")
+        return f"{stem}-{self.index}.{suffix}"
 
 
 @dataclass
 class MappingResult:
     map_path: Path
     iterations: int
+    """Training iterations of all heads together."""
     buffer_seconds: float
     """Time spent building the buffer in this run (0 when resumed from a saved one)."""
     training_seconds: float
@@ -85,7 +108,9 @@ def _fingerprint(scene: Scene, config: MappingConfig, encoder: EncoderIdentity) 
         ]
         for f in scene.frames
     ]
-    payload = json.dumps({"config": settings, "frames": frames, "encoder": encoder.sha256}, sort_keys=True)
+    descriptors = None if config.global_features == POOLED else _file_stamp(Path(config.global_features))
+    payload = {"config": settings, "frames": frames, "encoder": encoder.sha256, "global_features": descriptors}
+    payload = json.dumps(payload, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
@@ -110,6 +135,7 @@ def _check_scene(scene: Scene, prior: Prior | None) -> None:
 
 def _buffer(
     work: WorkFolder,
+    part: _Part,
     scene: Scene,
     config: MappingConfig,
     encoder: nn.Module,
@@ -117,13 +143,15 @@ def _buffer(
     device: torch.device,
 ) -> tuple[TrainingBuffer, float]:
     """The saved buffer of an interrupted run, or a new one; and the seconds spent building it."""
-    if work.path(BUFFER).is_file():
-        logger.info("resuming with the saved buffer in %s", work.folder)
-        return TrainingBuffer.load(work.path(BUFFER)), 0.0
+    path = work.path(part.file(BUFFER))
+    if path.is_file():
+        logger.info("resuming with the saved buffer %s", path)
+        return TrainingBuffer.load(path), 0.0
     start = time.perf_counter()
     encoder = encoder.to(device, memory_format=torch.channels_last)
-    buffer = build_buffer(scene, encoder, config, use_depth, device, np.random.default_rng(config.seed))
-    write_atomically(work.path(BUFFER), buffer.save)
+    rng = np.random.default_rng(config.seed + part.index)
+    buffer = build_buffer(scene, encoder, config, use_depth, device, rng)
+    write_atomically(path, buffer.save)
     return buffer, time.perf_counter() - start
 
 
@@ -166,17 +194,37 @@ class _Optimisation:
         return state["iteration"]
 
 
+@dataclass
+class _GlobalInput:
+    """A GLACE head's global descriptors for the frames of its buffer, and their training noise."""
+
+    descriptors_fd: torch.Tensor
+    noise_std: float
+    seed: int
+
+    def rows(self, buffer: TrainingBuffer, view_b: torch.Tensor, local_bc: torch.Tensor, iteration: int):
+        """[noisy global, local] input of a batch; the noise depends on (seed, iteration) alone,
+        so that a resumed run draws what an uninterrupted one would."""
+        generator = torch.Generator(local_bc.device).manual_seed(self.seed * 100_003 + iteration)
+        global_bd = self.descriptors_fd[buffer.frame_m[view_b]]
+        return head_input(local_bc, global_bd, self.noise_std, generator)
+
+
 def _batch(
     buffer: TrainingBuffer,
     index: torch.Tensor,
     head: Head,
+    global_input: _GlobalInput | None,
     device: torch.device,
     iteration: int,
     total_iterations: int,
 ) -> ScrBatch:
     view = buffer.view_n[index]
+    features_bc = buffer.features_nc[index].float()
+    if global_input is not None:
+        features_bc = global_input.rows(buffer, view, features_bc, iteration)
     with autocast(device):
-        coords_world_b3 = head(buffer.features_nc[index].float())
+        coords_world_b3 = head(features_bc)
     return make_batch(
         coords_world_b3.float(),
         buffer.world_to_cam_m34[view],
@@ -199,23 +247,95 @@ def _epoch_order(length: int, seed: int, epoch: int, device: torch.device) -> to
     return torch.randperm(length, generator=generator).to(device)
 
 
-def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingResult:
-    """Train a head on `scene` and write it to `map_path`; resume if a run was interrupted."""
-    map_path = check_output_file(map_path, "the map")
-    prior, structure = _prior_and_structure(config)
-    _check_scene(scene, prior)
-    device = resolve_device(config.device)
-    torch.manual_seed(config.seed)
-    encoder, encoder_identity = load_encoder(config.encoder)
-    work = WorkFolder(map_path, _fingerprint(scene, config, encoder_identity))
-    use_depth = prior is not None and prior.needs_depth
-    buffer, buffer_seconds = _buffer(work, scene, config, encoder, use_depth, device)
-    buffer = buffer.to(device)
-
+def _ensemble(scene: Scene, config: MappingConfig) -> tuple[list[np.ndarray], np.ndarray | None]:
+    """Frame indices of each head (all frames for one head) and an ensemble's (N, 3) centres."""
+    if config.clusters == 1:
+        return [np.arange(len(scene))], None
     centres = np.stack([frame.cam_to_world[:3, 3] for frame in scene.frames])
-    head = Head(torch.from_numpy(centres.mean(0)).float(), config.num_head_blocks).to(device)
+    cluster_centres, labels = kmeans(centres, config.clusters, config.seed)
+    groups = [np.flatnonzero(labels == cluster) for cluster in range(config.clusters)]
+    if min(len(group) for group in groups) < MIN_CLUSTER_FRAMES:
+        sizes = ", ".join(str(len(group)) for group in groups)
+        raise ValueError(
+            f"--clusters {config.clusters}: the clusters of {scene.root}'s cameras hold {sizes} frames; "
+            f"each needs at least {MIN_CLUSTER_FRAMES}: choose fewer clusters"
+        )
+    return groups, cluster_centres
+
+
+MIN_CLUSTER_FRAMES = 2
+
+
+def _global_descriptors(
+    work: WorkFolder, scene: Scene, config: MappingConfig, encoder: nn.Module, device: torch.device
+) -> tuple[GlobalDescriptor, torch.Tensor]:
+    """A GLACE map's descriptor and each mapping frame's (F, D) descriptor: from the file, or
+    pooled from the encoder's features of the un-augmented images, with the PCA fitted on them."""
+    if config.global_features != POOLED:
+        rows_fd = torch.from_numpy(read_features_file(Path(config.global_features), len(scene)))
+        return GlobalDescriptor(FILE, rows_fd.shape[1]), rows_fd
+    saved = work.load(DESCRIPTORS)
+    if saved is not None:
+        return GlobalDescriptor.from_state(saved["descriptor"]), saved["rows"]
+    encoder = encoder.to(device, memory_format=torch.channels_last)
+    pooled_fc = torch.cat(
+        [
+            pool(image_features(encoder, frame.load_rgb(), frame.intrinsics, device, config.short_side)[0]).cpu()
+            for frame in tqdm(scene.frames, desc="global descriptors", unit="img", leave=False, disable=None)
+        ]
+    )
+    projection = fit_pca(pooled_fc)
+    descriptor = GlobalDescriptor(POOLED, projection.dimensions, projection)
+    rows_fd = projection(pooled_fc)
+    work.save(DESCRIPTORS, {"descriptor": descriptor.state(), "rows": rows_fd})
+    return descriptor, rows_fd
+
+
+def _new_head(scene: Scene, config: MappingConfig, global_dimensions: int) -> Head:
+    centres = np.stack([frame.cam_to_world[:3, 3] for frame in scene.frames])
+    if config.head == "ace":
+        return Head(torch.from_numpy(centres.mean(0)).float(), config.num_head_blocks)
+    origin = (
+        centres.mean(0) if config.decoder_clusters == 1 else kmeans(centres, config.decoder_clusters, config.seed)[0]
+    )
+    in_channels = global_dimensions + FEATURE_DIM
+    return Head(torch.from_numpy(origin).float(), config.num_head_blocks, in_channels=in_channels, width=GLACE_WIDTH)
+
+
+@dataclass
+class _HeadRun:
+    head: Head
+    buffer_seconds: float
+    training_seconds: float
+    final_loss: float
+    resumed_from: int
+
+
+def _train_head(
+    work: WorkFolder,
+    part: _Part,
+    scene: Scene,
+    config: MappingConfig,
+    prior: Prior | None,
+    structure: str,
+    encoder: nn.Module,
+    descriptors_fd: torch.Tensor | None,
+    device: torch.device,
+) -> _HeadRun:
+    """Train one head on `scene` (an ensemble's cluster, or the whole scene), resumably."""
+    finished = work.load(part.file(HEAD)) if part.count > 1 else None
+    if finished is not None:
+        return _HeadRun(Head.from_state_dict(finished["head"]), 0.0, 0.0, finished["loss"], config.iterations)
+    use_depth = prior is not None and prior.needs_depth
+    buffer, buffer_seconds = _buffer(work, part, scene, config, encoder, use_depth, device)
+    buffer = buffer.to(device)
+    global_dimensions = 0 if descriptors_fd is None else descriptors_fd.shape[1]
+    global_input = None
+    if descriptors_fd is not None:
+        global_input = _GlobalInput(descriptors_fd.to(device), config.global_noise, config.seed)
+    head = _new_head(scene, config, global_dimensions).to(device)
     optimisation = _Optimisation(head, config, device)
-    state = work.load(STATE)
+    state = work.load(part.file(STATE))
     iteration = resumed_from = optimisation.restore(state) if state is not None else 0
     if resumed_from:
         logger.info("resuming mapping at iteration %d of %d", iteration, config.iterations)
@@ -224,14 +344,16 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     order, order_epoch = None, -1
     last_checkpoint = train_start = time.perf_counter()
     loss_value = float("nan")
-    progress = tqdm(total=config.iterations, initial=iteration, desc="mapping", unit="it", leave=False, disable=None)
+    label = "mapping" if part.count == 1 else f"head {part.index + 1}/{part.count}"
+    progress = tqdm(total=config.iterations, initial=iteration, desc=label, unit="it", leave=False, disable=None)
     try:
         while iteration < config.iterations:
             epoch, position = divmod(iteration, batches_per_epoch)
             if epoch != order_epoch:
                 order, order_epoch = _epoch_order(len(buffer), config.seed, epoch, device), epoch
             index = order[position * config.batch_size : (position + 1) * config.batch_size]
-            loss = mapping_loss(_batch(buffer, index, head, device, iteration, config.iterations), structure, prior)
+            batch = _batch(buffer, index, head, global_input, device, iteration, config.iterations)
+            loss = mapping_loss(batch, structure, prior)
             loss_value = float(loss.detach())
             check_finite(loss_value, iteration, "mapping", DIVERGENCE_ADVICE)
             optimisation.step(loss)
@@ -241,23 +363,55 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
             if iteration % 100 == 0:
                 progress.set_postfix(loss=f"{loss_value:.2f}")
             if checkpoint_due:
-                work.save(STATE, optimisation.state(iteration))
+                work.save(part.file(STATE), optimisation.state(iteration))
                 last_checkpoint = time.perf_counter()
     except KeyboardInterrupt:
-        work.save(STATE, optimisation.state(iteration))
+        work.save(part.file(STATE), optimisation.state(iteration))
         logger.warning("interrupted at iteration %d; checkpoint saved in %s", iteration, work.folder)
         raise
     progress.close()
-    training_seconds = time.perf_counter() - train_start
-    save_map(map_path, head.cpu(), encoder_identity, asdict(config), config.short_side)
+    head = head.cpu()
+    if part.count > 1:
+        work.save(part.file(HEAD), {"head": head.state_dict(), "loss": loss_value})
+        for name in (BUFFER, STATE):
+            work.path(part.file(name)).unlink(missing_ok=True)
+    return _HeadRun(head, buffer_seconds, time.perf_counter() - train_start, loss_value, resumed_from)
+
+
+def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingResult:
+    """Train a head (or an ensemble's heads) on `scene` and write the map to `map_path`;
+    resume if a run was interrupted."""
+    map_path = check_output_file(map_path, "the map")
+    prior, structure = _prior_and_structure(config)
+    _check_scene(scene, prior)
+    if config.head == "glace" and config.global_features != POOLED:
+        read_features_file(Path(config.global_features), len(scene))
+    groups, cluster_centres = _ensemble(scene, config)
+    device = resolve_device(config.device)
+    torch.manual_seed(config.seed)
+    encoder, encoder_identity = load_encoder(config.encoder)
+    work = WorkFolder(map_path, _fingerprint(scene, config, encoder_identity))
+    descriptor, descriptors_fd = None, None
+    if config.head == "glace":
+        descriptor, descriptors_fd = _global_descriptors(work, scene, config, encoder, device)
+    runs = []
+    for index, frames in enumerate(groups):
+        rows = None if descriptors_fd is None else descriptors_fd[torch.from_numpy(frames)]
+        part = _Part(index, len(groups))
+        runs.append(
+            _train_head(work, part, scene.subset(frames.tolist()), config, prior, structure, encoder, rows, device)
+        )
+    heads = [run.head for run in runs]
+    save_map(map_path, heads, encoder_identity, asdict(config), config.short_side, descriptor, cluster_centres)
     work.remove()
-    logger.info("map written to %s (%d iterations, %.0f s training)", map_path, iteration, training_seconds)
+    training_seconds = sum(run.training_seconds for run in runs)
+    logger.info("map written to %s (%d heads, %.0f s training)", map_path, len(heads), training_seconds)
     return MappingResult(
         map_path,
-        iteration,
-        buffer_seconds,
+        config.iterations * len(heads),
+        sum(run.buffer_seconds for run in runs),
         training_seconds,
-        loss_value,
+        runs[-1].final_loss,
         encoder_identity.source,
-        resumed_from,
+        sum(run.resumed_from for run in runs),
     )

@@ -1,8 +1,12 @@
-"""ACE's scene coordinate regression head.
+"""ACE's scene coordinate regression head, and GLACE's wider one with a position decoder.
 
 Parameters keep the official names and 1x1-convolution shapes (out, in, 1, 1), so heads
-saved by ACE load unchanged, but the head runs on flat (N, C) features with `F.linear`,
-which is several times faster than 1x1 convolutions on the CPU.
+saved by ACE or GLACE load unchanged, but the head runs on flat (N, C) features with
+`F.linear`, which is several times faster than 1x1 convolutions on the CPU.
+
+ACE adds one scene mean to every prediction. GLACE's position decoder replaces it with a
+per-feature mean: a softmax over K cluster centres of the mapping cameras (`fcc` gives the
+K logits), so that the offset the last layer regresses stays small in a large scene.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ import torch.nn.functional as F
 from torch import nn
 
 HEAD_WIDTH = 512
+GLACE_WIDTH = 768
+"""GLACE's head width: its input is [256-d global descriptor, 512-d local feature]."""
 MAX_SCALE = 4.0
 MIN_SCALE = 0.01
 
@@ -32,29 +38,42 @@ class PointwiseLinear(nn.Module):
         return F.linear(x_nc, self.weight.flatten(1), self.bias)
 
 
+def decode_positions(logits_nk: torch.Tensor, centres_k3: torch.Tensor) -> torch.Tensor:
+    """GLACE's position decoder: (N, K) logits -> (N, 3) softmax-weighted cluster centres."""
+    return torch.softmax(logits_nk.float(), dim=1) @ centres_k3.float()
+
+
 class Head(nn.Module):
-    """Features (N, 512) -> scene coordinates (N, 3) in metres, world frame."""
+    """Features (N, in_channels) -> scene coordinates (N, 3) in metres, world frame.
+
+    `origin_xyz` is ACE's scene mean, shape (3,), or GLACE's K > 1 cluster centres, (K, 3),
+    which turn the position decoder on."""
 
     def __init__(
         self,
-        mean_xyz: torch.Tensor,
+        origin_xyz: torch.Tensor,
         num_head_blocks: int = 1,
         homogeneous: bool = True,
         in_channels: int = 512,
+        width: int = HEAD_WIDTH,
     ) -> None:
         super().__init__()
         self.num_head_blocks = num_head_blocks
         self.homogeneous = homogeneous
-        self.head_skip = nn.Identity() if in_channels == HEAD_WIDTH else PointwiseLinear(in_channels, HEAD_WIDTH)
-        self.res3_conv1 = PointwiseLinear(in_channels, HEAD_WIDTH)
-        self.res3_conv2 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
-        self.res3_conv3 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
+        self.in_channels = in_channels
+        self.head_skip = nn.Identity() if in_channels == width else PointwiseLinear(in_channels, width)
+        self.res3_conv1 = PointwiseLinear(in_channels, width)
+        self.res3_conv2 = PointwiseLinear(width, width)
+        self.res3_conv3 = PointwiseLinear(width, width)
         for block in range(num_head_blocks):
             for layer in range(3):
-                self.add_module(f"{block}c{layer}", PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH))
-        self.fc1 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
-        self.fc2 = PointwiseLinear(HEAD_WIDTH, HEAD_WIDTH)
-        self.fc3 = PointwiseLinear(HEAD_WIDTH, 4 if homogeneous else 3)
+                self.add_module(f"{block}c{layer}", PointwiseLinear(width, width))
+        self.fc1 = PointwiseLinear(width, width)
+        self.fc2 = PointwiseLinear(width, width)
+        self.decodes_positions = origin_xyz.numel() > 3
+        if self.decodes_positions:
+            self.fcc = PointwiseLinear(width, origin_xyz.shape[0])
+        self.fc3 = PointwiseLinear(width, 4 if homogeneous else 3)
         if homogeneous:
             # ACE's buffer names are inverted w.r.t. their use: max_inv_scale = 1 / max_scale
             # is the smallest homogeneous coordinate, min_inv_scale = 1 / min_scale the largest.
@@ -63,7 +82,10 @@ class Head(nn.Module):
             self.register_buffer("max_inv_scale", 1.0 / self.max_scale)
             self.register_buffer("h_beta", math.log(2) / (1.0 - self.max_inv_scale))
             self.register_buffer("min_inv_scale", 1.0 / self.min_scale)
-        self.register_buffer("mean", mean_xyz.detach().float().clone().view(1, 3, 1, 1))
+        if self.decodes_positions:
+            self.register_buffer("centers", origin_xyz.detach().float().clone().view(1, -1, 3, 1, 1))
+        else:
+            self.register_buffer("mean", origin_xyz.detach().float().clone().view(1, 3, 1, 1))
 
     def _block(self, block: int, layer: int) -> PointwiseLinear:
         return getattr(self, f"{block}c{layer}")
@@ -80,8 +102,12 @@ class Head(nn.Module):
             res = res + x
         x = F.relu(self.fc1(res))
         x = F.relu(self.fc2(x))
-        # The last layer stays in fp32 under bf16 autocast: coordinates need its precision.
+        # The last layers stay in fp32 under bf16 autocast: coordinates need their precision.
         with torch.autocast(device_type=x.device.type, enabled=False):
+            if self.decodes_positions:
+                origin_n3 = decode_positions(self.fcc(x.float()), self.centers.view(-1, 3))
+            else:
+                origin_n3 = self.mean.view(1, 3)
             out = self.fc3(x.float())
             if self.homogeneous:
                 h = F.softplus(out[:, 3:], beta=float(self.h_beta)) + self.max_inv_scale
@@ -89,7 +115,7 @@ class Head(nn.Module):
                 xyz = out[:, :3] / h
             else:
                 xyz = out
-            return xyz + self.mean.view(1, 3)
+            return xyz + origin_n3
 
     def predict_map(self, features_bchw: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) features -> (B, 3, H, W) scene coordinates."""
@@ -102,7 +128,8 @@ class Head(nn.Module):
         """A head whose architecture is read off the keys, as ACE infers it."""
         blocks = sum(1 for key in state if re.fullmatch(r"\d+c0\.weight", key))
         homogeneous = state["fc3.weight"].shape[0] == 4
-        in_channels = state["res3_conv1.weight"].shape[1]
-        head = cls(state["mean"].view(3), blocks, homogeneous, in_channels)
+        width, in_channels = state["res3_conv1.weight"].shape[:2]
+        origin = state["centers"].view(-1, 3) if "centers" in state else state["mean"].view(3)
+        head = cls(origin, blocks, homogeneous, in_channels, width)
         head.load_state_dict({key: value.float() for key, value in state.items()})
         return head

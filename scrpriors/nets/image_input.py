@@ -5,9 +5,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import torch
+from torch import nn
 
 from scrpriors.geometry import Intrinsics
 from scrpriors.nets.encoder import IMAGE_MEAN, IMAGE_STD, OUTPUT_STRIDE
+from scrpriors.runtime import inference_context
 
 SHORT_SIDE = 480
 """ACE resizes every image so that its shorter side has this many pixels."""
@@ -48,3 +50,20 @@ def feature_pixels(height: int, width: int) -> np.ndarray:
     v, u = np.mgrid[0:rows, 0:cols]
     pixels = np.stack([u.ravel(), v.ravel()], 1) * OUTPUT_STRIDE + OUTPUT_STRIDE // 2
     return pixels.astype(np.float32)
+
+
+def image_features(
+    encoder: nn.Module,
+    rgb_hw3: np.ndarray,
+    intrinsics: Intrinsics,
+    device: torch.device,
+    short_side: int = SHORT_SIDE,
+) -> tuple[torch.Tensor, np.ndarray, Intrinsics]:
+    """An image's encoder features as ACE computes them at test time: (1, 512, h, w), the
+    (h * w, 2) pixels they see, and the intrinsics of the resized image those pixels refer to."""
+    gray, intrinsics = resize_to_short_side(to_gray(rgb_hw3), intrinsics, short_side)
+    gray = crop_to_stride(gray)
+    intrinsics = intrinsics.with_size(gray.shape[1], gray.shape[0])
+    with inference_context(device):
+        features = encoder(normalise(gray).to(device, memory_format=torch.channels_last))
+    return features, feature_pixels(*gray.shape), intrinsics

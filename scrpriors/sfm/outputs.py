@@ -92,7 +92,7 @@ def write_outputs(
     colour_n3 = np.concatenate(colours) if colours else np.zeros((0, 3), np.uint8)
     with atomic_folder(out) as staging:
         write_poses_file(staging / POSES_FILE, entries)
-        save_map(staging / MAP_FILE, head.cpu(), encoder, asdict(config))
+        save_map(staging / MAP_FILE, [head.cpu()], encoder, asdict(config))
         write_ply(staging / PLY_FILE, cloud_n3.astype(np.float32), colour_n3)
         if nerf_frames:
             write_transforms(staging / "transforms.json", nerf_frames, PLY_FILE)
