@@ -7,6 +7,10 @@ runs (other priors or encoders) are kept in OUT/results.json and printed with th
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
         [--encoder random:0 | dense-sift | FILE] [--iterations N] [--short-side PX] [--cycle-beta1]
+        [--head glace [--global-features MAPPING.npy QUERY.npy]] [--clusters N]
+
+--clusters N maps an ensemble of N heads that share the preset's budget: each head gets
+1/N of the iterations and of the buffer, so that rows compare at the same mapping cost.
 
 AdamW's beta1 stays at 0.9 (ACE's choice, the package default since it measured 83.4 % against
 82.0 %); --cycle-beta1 cycles it against the one-cycle learning rate (PyTorch's default).
@@ -36,7 +40,8 @@ from scrpriors.mapping.trainer import map_scene
 from scrpriors.nets.image_input import SHORT_SIDE
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
-PRIORS = ("none", "laplace-nll", "laplace-wd", "rgbd-laplace", "dsac-rgbd")
+PRIORS = ("none", "laplace-nll", "laplace-wd", "rgbd-laplace", "dsac-rgbd", "diffusion")
+DEFAULT_PRIORS = PRIORS[:-1]
 
 
 def prepare(out: Path) -> tuple[Path, Path]:
@@ -58,10 +63,23 @@ def add_mapping_options(parser: argparse.ArgumentParser) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_mapping_options(parser)
-    parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
+    parser.add_argument("--priors", nargs="+", default=list(DEFAULT_PRIORS), choices=PRIORS)
+    parser.add_argument("--head", default="ace", choices=("ace", "glace"), help="ACE's head or GLACE's")
+    parser.add_argument(
+        "--clusters",
+        type=int,
+        default=1,
+        help="an ensemble of this many heads, sharing the preset's budget (iterations and buffer split evenly)",
+    )
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
     parser.add_argument("--solvers", nargs="+", default=["poselib"], choices=["poselib", "dsac"])
     parser.add_argument("--cycle-beta1", action="store_true", help="cycle AdamW's beta1 (PyTorch's one-cycle default)")
+    parser.add_argument(
+        "--global-features",
+        nargs=2,
+        metavar=("MAPPING_NPY", "QUERY_NPY"),
+        help="--head glace's descriptors from these files (default: pooled from the encoder)",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     mapping_folder, query_folder = prepare(args.out)
@@ -71,18 +89,30 @@ def main() -> None:
     rows = []
     for prior in args.priors:
         overrides = {"prior": prior, "encoder": args.encoder, "iterations": args.iterations}
-        overrides["short_side"] = args.short_side
+        overrides |= {"short_side": args.short_side, "head": args.head, "clusters": args.clusters}
+        mapping_features, query_features = args.global_features or (None, None)
+        overrides["global_features"] = mapping_features
         config = config_from_preset(args.preset, **overrides, cycle_beta1=args.cycle_beta1)
+        if args.clusters > 1:
+            config = replace(
+                config, iterations=config.iterations // args.clusters, buffer_size=config.buffer_size // args.clusters
+            )
         encoder_stem = Path(config.encoder).stem.replace(":", "")
         beta1 = "cycled" if config.cycle_beta1 else "fixed"
         suffix = ".cycled-beta1" if config.cycle_beta1 else ""
         suffix += "" if config.short_side == SHORT_SIDE else f".short{config.short_side}"
+        suffix += "" if config.head == "ace" else f".{config.head}"
+        descriptor = "pooled" if mapping_features is None else Path(mapping_features).name.split(".")[0]
+        suffix += "" if descriptor == "pooled" else f".{descriptor}"
+        suffix += "" if config.clusters == 1 else f".x{config.clusters}"
         map_path = args.out / f"{prior}.{encoder_stem}.{config.iterations}{suffix}.map.pt"
         start = time.perf_counter()
         result = map_scene(mapping_scene, map_path, config)
         map_seconds = time.perf_counter() - start
         for solver in args.solvers:
-            localize_config = LocalizeConfig(ransac=replace(RansacConfig(), solver=solver))
+            localize_config = LocalizeConfig(
+                global_features=query_features, ransac=replace(RansacConfig(), solver=solver)
+            )
             poses = map_path.with_suffix("").with_suffix(f".{solver}.poses.txt")
             located = localize_scene(map_path, query_scene, localize_config, poses)
             summary = located.summary
@@ -92,7 +122,11 @@ def main() -> None:
                     "solver": solver,
                     "map_minutes": map_seconds / 60,
                     "iterations": result.iterations,
-                    "buffer_size": config.buffer_size,
+                    "buffer_size": config.buffer_size * config.clusters,
+                    "head": config.head,
+                    "clusters": config.clusters,
+                    "global_features": descriptor if config.head == "glace" else None,
+                    "map_mb": map_path.stat().st_size / 1e6,
                     "short_side": config.short_side,
                     "5cm5deg": summary.percent_within["5cm/5deg"],
                     "10cm5deg": summary.percent_within["10cm/5deg"],
@@ -108,7 +142,8 @@ def main() -> None:
     def key(row: dict) -> tuple:
         # Rows from before the buffer column were all mapped with the cpu preset's 1M features.
         setting = row["iterations"], row.get("buffer_size", 1_000_000), row.get("short_side", SHORT_SIDE)
-        return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), *setting
+        architecture = row.get("head", "ace"), row.get("clusters", 1), row.get("global_features")
+        return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), *setting, *architecture
 
     measured = {key(r) for r in rows}
     rows = [r for r in earlier if key(r) not in measured] + rows
@@ -117,14 +152,18 @@ def main() -> None:
         f"\nRedKitchen b100, preset {args.preset}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} threads, {date.today()}\n"
     )
-    header = ["prior", "solver", "mapping min", "iterations", "buffer", "short side"]
+    header = ["head", "prior", "solver", "mapping min", "iterations", "buffer", "short side", "map MB"]
     header += ["5cm/5deg %", "10cm/5deg %", "median cm / deg"]
     header += ["reloc ms/frame", "encoder", "beta1"]
     print("| " + " | ".join(header) + " |")
     print("|---" * len(header) + "|")
     for r in rows:
-        cells = [r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
+        clusters = r.get("clusters", 1)
+        head = r.get("head", "ace") + ("" if clusters == 1 else f" x{clusters}")
+        head += f" ({r['global_features']})" if r.get("global_features") else ""
+        cells = [head, r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
         cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", str(r.get("short_side", SHORT_SIDE))]
+        cells += ["-" if "map_mb" not in r else f"{r['map_mb']:.1f}"]
         cells += [f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}", f"{r['median_cm']:.1f} / {r['median_deg']:.2f}", f"{r['reloc_ms']:.0f}"]
         cells += [r["encoder"], r.get("beta1", "cycled")]

@@ -2,7 +2,7 @@
 1 m / 30 deg of each query, for the pooled-encoder variants and any features.npy files.
 
     python benchmarks/retrieval.py [--out runs/redkitchen-b100] [--short-side PX]
-        [--files MAPPING.npy QUERY.npy]
+        [--files MAPPING.npy QUERY.npy] [--write DIR]
 
 Variants of the default descriptor (scrpriors/global_features/pooled.py), all from the
 shipped encoder's feature map of the un-augmented image:
@@ -20,6 +20,7 @@ import platform
 from datetime import date
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from redkitchen import prepare
@@ -65,6 +66,11 @@ def main() -> None:
     parser.add_argument("--out", default="runs/redkitchen-b100")
     parser.add_argument("--short-side", type=int, default=SHORT_SIDE)
     parser.add_argument("--files", nargs=2, metavar=("MAPPING_NPY", "QUERY_NPY"), help="also score these")
+    parser.add_argument(
+        "--write",
+        type=Path,
+        help="write each variant as DIR/VARIANT.mapping.npy and .query.npy, for map --global-features",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     mapping_folder, query_folder = prepare(Path(args.out))
@@ -86,6 +92,11 @@ def main() -> None:
             torch.from_numpy(read_features_file(Path(mapping_file), len(mapping))),
             torch.from_numpy(read_features_file(Path(query_file), len(query))),
         )
+    if args.write:
+        args.write.mkdir(parents=True, exist_ok=True)
+        for name, (mapping_nd, query_qd) in variants.items():
+            np.save(args.write / f"{name}.mapping.npy", mapping_nd.numpy().astype(np.float32))
+            np.save(args.write / f"{name}.query.npy", query_qd.numpy().astype(np.float32))
     print(
         f"\nRedKitchen b100 recall@1, short side {args.short_side}, "
         f"{platform.processor() or platform.machine()}, {date.today()}\n"

@@ -387,6 +387,11 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     if config.head == "glace" and config.global_features != POOLED:
         read_features_file(Path(config.global_features), len(scene))
     groups, cluster_centres = _ensemble(scene, config)
+    smallest = min(len(group) for group in groups)
+    if config.decoder_clusters > smallest:
+        raise ValueError(
+            f"--decoder-clusters {config.decoder_clusters}: a head maps {smallest} cameras; choose at most {smallest}"
+        )
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
     encoder, encoder_identity = load_encoder(config.encoder)

@@ -1,0 +1,294 @@
+"""GLACE heads (global descriptor, position decoder) and ensembles of heads, on small real subsets."""
+
+import numpy as np
+import pytest
+import torch
+
+from scrpriors.data import load_scene
+from scrpriors.global_features.descriptor import FILE, POOLED, GlobalDescriptor
+from scrpriors.global_features.features_file import read_features_file
+from scrpriors.global_features.pooled import fit_pca
+from scrpriors.localize.localizer import LocalizeConfig, ScenePredictor, head_coordinates, localize_scene, most_inliers
+from scrpriors.localize.ransac import PoseEstimate
+from scrpriors.mapfile import load_map, save_map
+from scrpriors.mapping import trainer
+from scrpriors.mapping.clusters import kmeans
+from scrpriors.mapping.config import config_from_preset
+from scrpriors.mapping.priors import PRIORS
+from scrpriors.nets.encoder import EncoderIdentity
+from scrpriors.nets.global_input import head_input
+from scrpriors.nets.head import GLACE_WIDTH, Head, decode_positions
+
+SMALL = {"buffer_size": 16384, "batch_size": 2048, "iterations": 600}
+
+
+@pytest.fixture(scope="module")
+def kitchen(data_dir):
+    """16 frames a third of a second apart: even ones map, odd ones query."""
+    frames = load_scene(data_dir / "7scenes-redkitchen", frames="every:10").subset(list(range(16)))
+    return frames.subset(list(range(0, 16, 2))), frames.subset(list(range(1, 16, 2)))
+
+
+@pytest.fixture(scope="module")
+def glace_map(kitchen, tmp_path_factory):
+    mapping, _ = kitchen
+    path = tmp_path_factory.mktemp("glace") / "glace.map.pt"
+    config = config_from_preset("cpu", **SMALL, head="glace", decoder_clusters=3)
+    trainer.map_scene(mapping, path, config)
+    return path
+
+
+def test_the_position_decoder_outputs_the_softmax_weighted_centres():
+    centres_k3 = torch.tensor([[0.0, 0.0, 0.0], [4.0, 0.0, 1.0], [0.0, -3.0, 2.0]])
+    head = Head(centres_k3, 1, in_channels=40, width=64)
+    logits = {}
+    head.fcc.register_forward_hook(lambda module, args, out: logits.setdefault("nk", out))
+    with torch.no_grad():
+        head.fc3.weight.zero_()
+        head.fc3.bias.zero_()  # no offset: the output is the decoded position alone
+        out_n3 = head(torch.randn(5, 40))
+    weights_nk = torch.exp(logits["nk"]) / torch.exp(logits["nk"]).sum(1, keepdim=True)
+    expected_n3 = sum(weights_nk[:, [k]] * centres_k3[k] for k in range(3))
+    torch.testing.assert_close(out_n3, expected_n3)
+    torch.testing.assert_close(decode_positions(logits["nk"], centres_k3), expected_n3)
+    assert not torch.allclose(out_n3, out_n3[:1]), "each feature gets its own position"
+
+
+def test_an_official_glace_head_loads_with_its_width_and_clusters():
+    conv = {"res3_conv1": (768, 768), "res3_conv2": (768, 768), "res3_conv3": (768, 768)}
+    conv |= {"0c0": (768, 768), "0c1": (768, 768), "0c2": (768, 768), "fc1": (768, 768), "fc2": (768, 768)}
+    conv |= {"fcc": (50, 768), "fc3": (4, 768)}
+    state = {f"{name}.weight": torch.randn(o, i, 1, 1) * 0.01 for name, (o, i) in conv.items()}
+    state |= {f"{name}.bias": torch.zeros(o) for name, (o, _) in conv.items()}
+    reference = Head(torch.randn(50, 3))
+    state |= {
+        name: value for name, value in reference.state_dict().items() if name.endswith("scale") or name == "h_beta"
+    }
+    state["centers"] = torch.randn(1, 50, 3, 1, 1)
+    head = Head.from_state_dict(state)
+    assert (head.in_channels, head.fc1.weight.shape[0], head.fcc.weight.shape[0]) == (768, GLACE_WIDTH, 50)
+    assert head(torch.randn(3, 768)).shape == (3, 3)
+
+
+def test_the_global_noise_is_applied_in_training_only():
+    local_nc = torch.randn(6, 512)
+    global_nd = torch.nn.functional.normalize(torch.randn(6, 256), dim=1)
+    clean = head_input(local_nc, global_nd)
+    torch.testing.assert_close(clean, torch.cat([global_nd, local_nc], 1))
+    noisy = head_input(local_nc, global_nd, 0.1, torch.Generator().manual_seed(1))
+    assert not torch.allclose(noisy[:, :256], global_nd)
+    torch.testing.assert_close(noisy[:, :256].norm(dim=1), torch.ones(6)), "re-normalised"
+    torch.testing.assert_close(noisy[:, 256:], local_nc)
+    # Test time: the map's head sees the descriptor as it is, on every call.
+    head = Head(torch.zeros(3), 1, in_channels=768, width=GLACE_WIDTH).eval()
+    features_1chw = local_nc.T.reshape(1, 512, 2, 3)
+    with torch.no_grad():
+        expected = head(torch.cat([global_nd[:1].expand(6, -1), local_nc], 1)).numpy()
+    first = head_coordinates(head, features_1chw, global_nd[0])
+    np.testing.assert_array_equal(head_coordinates(head, features_1chw, global_nd[0]), first)
+    np.testing.assert_allclose(first, expected, rtol=0.03, atol=0.03)  # bf16 inference
+
+
+def test_training_batches_carry_noisy_descriptors_that_a_resumed_run_redraws():
+    descriptors_fd = torch.nn.functional.normalize(torch.randn(3, 256), dim=1)
+    global_input = trainer._GlobalInput(descriptors_fd, 0.1, seed=0)
+    buffer = type("Buffer", (), {"frame_m": torch.tensor([2, 0])})()
+    view_b, local_bc = torch.tensor([0, 1, 1]), torch.randn(3, 512)
+    rows = global_input.rows(buffer, view_b, local_bc, iteration=7)
+    torch.testing.assert_close(rows, global_input.rows(buffer, view_b, local_bc, iteration=7))
+    assert not torch.allclose(rows, global_input.rows(buffer, view_b, local_bc, iteration=8))
+    frames = buffer.frame_m[view_b]
+    cosine = (rows[:, :256] * descriptors_fd[frames]).sum(1)
+    assert (cosine > 0.2).all() and (cosine < 0.99).all(), "each row is its own frame's descriptor, perturbed"
+
+
+def test_a_glace_map_round_trips_through_the_map_file(tmp_path):
+    projection = fit_pca(torch.randn(40, 512), dimensions=16)
+    descriptor = GlobalDescriptor(POOLED, 16, projection)
+    head = Head(torch.randn(4, 3), 1, in_channels=16 + 512, width=GLACE_WIDTH)
+    identity = EncoderIdentity("scrpriors", "0" * 64)
+    save_map(tmp_path / "g.pt", [head], identity, {"head": "glace"}, global_descriptor=descriptor)
+    loaded = load_map(tmp_path / "g.pt")
+    features = torch.randn(7, 528)
+    rounded = Head(torch.randn(4, 3), 1, in_channels=528, width=GLACE_WIDTH)
+    rounded.load_state_dict({k: v.half().float() if "." in k else v for k, v in head.state_dict().items()})
+    with torch.no_grad():
+        torch.testing.assert_close(loaded.heads[0](features), rounded(features))
+    assert torch.equal(loaded.heads[0].centers, head.centers), "the centres stay in fp32"
+    pooled = torch.randn(2, 512, 3, 5)
+    torch.testing.assert_close(loaded.global_descriptor.from_features(pooled), descriptor.from_features(pooled))
+    assert loaded.global_descriptor.dimensions == 16 and loaded.cluster_centres_k3 is None
+
+
+def test_a_glace_map_with_the_pooled_descriptor_localizes_unseen_frames(kitchen, glace_map, tmp_path):
+    _, queries = kitchen
+    scene_map = load_map(glace_map)
+    assert scene_map.global_descriptor.source == POOLED and scene_map.global_descriptor.dimensions == 7
+    assert scene_map.heads[0].centers.shape == (1, 3, 3, 1, 1) and scene_map.heads[0].in_channels == 512 + 7
+    assert scene_map.config["head"] == "glace"
+    located = localize_scene(glace_map, queries, LocalizeConfig(), tmp_path / "poses.txt")
+    assert located.summary.percent_within["10cm/5deg"] >= 50.0
+    assert located.summary.median_translation_m < 0.10
+
+
+def test_a_glace_map_reads_descriptors_from_features_files(kitchen, tmp_path):
+    mapping, queries = kitchen
+    rng = np.random.default_rng(0)
+
+    def features(count):
+        rows = rng.normal(size=(count, 32)).astype(np.float32)
+        return rows / np.linalg.norm(rows, axis=1, keepdims=True)
+
+    np.save(tmp_path / "mapping.npy", features(len(mapping)))
+    np.save(tmp_path / "query.npy", features(len(queries)))
+    tiny = {"buffer_size": 4096, "batch_size": 512, "iterations": 20}
+    config = config_from_preset("cpu", **tiny, head="glace", global_features=str(tmp_path / "mapping.npy"))
+    trainer.map_scene(mapping, tmp_path / "f.map.pt", config)
+    assert load_map(tmp_path / "f.map.pt").global_descriptor == GlobalDescriptor(FILE, 32)
+    with pytest.raises(ValueError, match="pass the queries' features.npy"):
+        localize_scene(tmp_path / "f.map.pt", queries, LocalizeConfig(), tmp_path / "p.txt")
+    np.save(tmp_path / "short.npy", features(len(queries) - 1))
+    with pytest.raises(ValueError, match="short.npy: 7 rows of global features for 8 images"):
+        localize_scene(tmp_path / "f.map.pt", queries, LocalizeConfig(global_features=str(tmp_path / "short.npy")))
+    given = LocalizeConfig(global_features=str(tmp_path / "query.npy"))
+    located = localize_scene(tmp_path / "f.map.pt", queries, given, tmp_path / "p.txt")
+    assert len(located.queries) == len(queries)
+
+
+@pytest.mark.parametrize(
+    ("rows", "width", "make", "message"),
+    [
+        (5, None, lambda: np.eye(4, 8, dtype=np.float32), "4 rows of global features for 5 images"),
+        (4, 16, lambda: np.eye(4, 8, dtype=np.float32), "are 8-d, but the map was trained on 16-d"),
+        (4, None, lambda: 2 * np.eye(4, 8, dtype=np.float32), "must be L2-normalised; row 0 has norm 2"),
+        (4, None, lambda: np.where(np.eye(4, 8) > 0, np.nan, 0).astype(np.float32), "row 0 .* holds NaN"),
+        (4, None, lambda: np.ones(4, np.float32), "must be a 2-D array"),
+    ],
+)
+def test_bad_features_files_are_refused_with_their_name(tmp_path, rows, width, make, message):
+    path = tmp_path / "features.npy"
+    np.save(path, make())
+    with pytest.raises(ValueError, match=f"features.npy: .*{message}|features.npy: {message}"):
+        read_features_file(path, rows, width)
+
+
+def test_a_bad_features_file_stops_mapping_before_any_work(kitchen, tmp_path):
+    mapping, _ = kitchen
+    with pytest.raises(FileNotFoundError, match="missing.npy: global features file not found"):
+        config = config_from_preset("cpu", head="glace", global_features=str(tmp_path / "missing.npy"))
+        trainer.map_scene(mapping, tmp_path / "m.pt", config)
+    np.save(tmp_path / "wrong.npy", np.eye(3, 8, dtype=np.float32))
+    with pytest.raises(ValueError, match="wrong.npy: 3 rows of global features for 8 images"):
+        config = config_from_preset("cpu", head="glace", global_features=str(tmp_path / "wrong.npy"))
+        trainer.map_scene(mapping, tmp_path / "m.pt", config)
+    assert not (tmp_path / "m.pt.work").exists()
+
+
+def test_glace_options_without_a_glace_head_are_refused():
+    with pytest.raises(ValueError, match="--decoder-clusters applies to GLACE maps only; add --head glace"):
+        config_from_preset("cpu", decoder_clusters=4)
+    with pytest.raises(ValueError, match="--global-features applies to GLACE maps only"):
+        config_from_preset("cpu", global_features="f.npy")
+
+
+def test_kmeans_separates_camera_groups_and_refuses_more_clusters_than_cameras():
+    rng = np.random.default_rng(0)
+    groups = [rng.normal(centre, 0.1, (20, 3)) for centre in ([0, 0, 0], [5, 0, 0], [0, 5, 0])]
+    centres_k3, labels_n = kmeans(np.concatenate(groups), 3, seed=1)
+    assert sorted(np.bincount(labels_n).tolist()) == [20, 20, 20]
+    assert all(len(set(labels_n[i * 20 : (i + 1) * 20])) == 1 for i in range(3))
+    np.testing.assert_allclose(np.sort(np.abs(centres_k3).max(1)), [0.0, 5.0, 5.0], atol=0.1)
+    with pytest.raises(ValueError, match="cannot form 61 clusters from 60 cameras"):
+        kmeans(np.concatenate(groups), 61)
+
+
+def test_the_ensemble_keeps_the_pose_with_most_inliers():
+    poses = [np.eye(4) * (i + 1) for i in range(3)]
+    estimates = [PoseEstimate(poses[0], 40), PoseEstimate(poses[1], 95), PoseEstimate(poses[2], 95)]
+    assert most_inliers(estimates) is estimates[1], "the most inliers; the first head on a tie"
+
+
+def test_an_ensemble_localizes_with_its_good_head_beside_a_broken_one(kitchen, tmp_path):
+    mapping, queries = kitchen
+    config = config_from_preset("cpu", **SMALL)
+    good = trainer.map_scene(mapping, tmp_path / "good.map.pt", config).map_path
+    alone = localize_scene(good, queries, LocalizeConfig(), None)
+    scene_map = load_map(good)
+    broken = Head(torch.tensor([30.0, -30.0, 30.0]), 1)  # an untrained head, 50 m away
+    for heads in ([broken, scene_map.heads[0]], [scene_map.heads[0], broken]):
+        save_map(tmp_path / "pair.map.pt", heads, scene_map.encoder, scene_map.config)
+        paired = localize_scene(tmp_path / "pair.map.pt", queries, LocalizeConfig(), None)
+        for one, two in zip(alone.queries, paired.queries, strict=True):
+            np.testing.assert_allclose(two.cam_to_world, one.cam_to_world)
+            assert two.inliers == one.inliers
+    with pytest.raises(ValueError, match="ensemble"):
+        ScenePredictor(tmp_path / "pair.map.pt").predict(queries.frames[0])
+
+
+def test_an_ensemble_maps_one_head_per_camera_cluster(kitchen, tmp_path):
+    mapping, queries = kitchen
+    config = config_from_preset("cpu", **SMALL, clusters=2)
+    result = trainer.map_scene(mapping, tmp_path / "x2.map.pt", config)
+    assert result.iterations == 2 * SMALL["iterations"] and not (tmp_path / "x2.map.pt.work").exists()
+    scene_map = load_map(result.map_path)
+    assert len(scene_map.heads) == 2 and scene_map.cluster_centres_k3.shape == (2, 3)
+    means = np.stack([head.mean.view(3).numpy() for head in scene_map.heads])
+    nearest = np.linalg.norm(means[:, None] - scene_map.cluster_centres_k3[None], axis=2).argmin(1)
+    assert sorted(nearest.tolist()) == [0, 1], "each head is centred on its own cluster's cameras"
+    located = localize_scene(result.map_path, queries, LocalizeConfig(), None)
+    assert located.summary.median_translation_m < 0.15
+
+
+def test_an_ensemble_with_a_cluster_of_one_camera_is_refused(kitchen, tmp_path):
+    mapping, _ = kitchen
+    with pytest.raises(
+        ValueError, match="--clusters 8: the clusters of .* hold 1, 1, .* frames; each needs at least 2"
+    ):
+        trainer.map_scene(mapping, tmp_path / "m.pt", config_from_preset("cpu", clusters=8))
+    assert not (tmp_path / "m.pt.work").exists()
+    with pytest.raises(ValueError, match="--decoder-clusters 9: a head maps 8 cameras; choose at most 8"):
+        trainer.map_scene(mapping, tmp_path / "m.pt", config_from_preset("cpu", head="glace", decoder_clusters=9))
+    assert not (tmp_path / "m.pt.work").exists()
+
+
+@pytest.mark.parametrize("prior", [name for name in PRIORS if name != "none"])
+@pytest.mark.parametrize("architecture", [{"head": "glace", "decoder_clusters": 2}, {"clusters": 2}])
+def test_every_prior_maps_with_glace_and_with_an_ensemble(kitchen, tmp_path, monkeypatch, prior, architecture):
+    mapping, _ = kitchen
+    tiny = {"buffer_size": 4096, "batch_size": 512, "iterations": 24}
+    config = config_from_preset("cpu", **tiny, **architecture, prior=prior)
+    prior_terms = []
+    original = trainer.mapping_loss
+
+    def recorded(batch, structure, used_prior):
+        prior_terms.append(float(used_prior.loss(batch).detach()))
+        return original(batch, structure, used_prior)
+
+    monkeypatch.setattr(trainer, "mapping_loss", recorded)
+    trainer.map_scene(mapping, tmp_path / "m.pt", config)
+    assert any(term != 0 for term in prior_terms), f"the {prior} prior took part in training"
+    heads = load_map(tmp_path / "m.pt").heads
+    assert all(torch.isfinite(p).all() for head in heads for p in head.parameters())
+
+
+def test_the_cli_maps_and_localizes_glace_with_features_files_and_ensembles(data_dir, tmp_path):
+    from scrpriors.cli import main
+
+    scene = str(data_dir / "7scenes-redkitchen")
+    tiny = ["--frames", "every:250", "--buffer-size", "4096", "--batch-size", "512", "--iterations", "10"]
+    rows = np.linalg.qr(np.random.default_rng(0).normal(size=(16, 16)))[0][:4].astype(np.float32)
+    np.save(tmp_path / "features.npy", rows)
+    glace = ["--head", "glace", "--global-features", str(tmp_path / "features.npy")]
+    glace += ["--decoder-clusters", "2", "--global-noise", "0.05"]
+    assert main(["map", scene, str(tmp_path / "g.pt"), *tiny, *glace]) == 0
+    recorded = load_map(tmp_path / "g.pt")
+    assert recorded.global_descriptor == GlobalDescriptor(FILE, 16) and recorded.config["global_noise"] == 0.05
+    assert recorded.heads[0].centers.shape[1] == 2
+    query = ["--frames", "every:250", "--global-features", str(tmp_path / "features.npy")]
+    assert main(["localize", str(tmp_path / "g.pt"), scene, *query, "--poses-out", str(tmp_path / "g.txt")]) == 0
+    assert len((tmp_path / "g.txt").read_text().splitlines()) == 4
+    ensemble = ["--frames", "every:100", *tiny[2:], "--clusters", "2"]
+    assert main(["map", scene, str(tmp_path / "x2.pt"), *ensemble]) == 0
+    assert len(load_map(tmp_path / "x2.pt").heads) == 2
+    located = ["--frames", "every:250", "--poses-out", str(tmp_path / "x.txt")]
+    assert main(["localize", str(tmp_path / "x2.pt"), scene, *located]) == 0
