@@ -100,7 +100,8 @@ def _add_map(commands: argparse._SubParsersAction) -> None:
     mapping = commands.add_parser(
         "map",
         help="train a scene coordinate regression head from posed images",
-        description="Train an ACE head on SCENE's posed images and write it to MAP. "
+        description="Train an ACE head (or GLACE's with --head glace, or an ensemble with --clusters N) "
+        "on SCENE's posed images and write it to MAP. "
         f"Priors: {priors}. An interrupted run resumes from MAP.work/ when started again.",
     )
     mapping.add_argument("scene", type=Path, metavar="SCENE", help=SCENE_HELP)

@@ -102,7 +102,10 @@ class ScenePredictor:
         """(N, 2) pixels, (N, 3) world coordinates, and the intrinsics of the resized image
         those pixels refer to; for a map with one head and no descriptor file."""
         if len(self.scene_map.heads) > 1:
-            raise ValueError("this map is an ensemble of heads; a pose decides which head sees a frame (localize)")
+            raise ValueError(
+                f"this map is an ensemble of {len(self.scene_map.heads)} heads; only `localize` chooses "
+                "between them, by their RANSAC inliers"
+            )
         pixels_n2, (coords_n3,), intrinsics = self.predict_heads(frame)
         return pixels_n2, coords_n3, intrinsics
 

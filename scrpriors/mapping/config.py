@@ -17,6 +17,7 @@ DEFAULT_ENCODER = SHIPPED
 
 
 HEADS = ("ace", "glace")
+"""The head architectures `map --head` offers."""
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,9 @@ class MappingConfig:
         "--head glace's descriptors: 'pooled' (our encoder's features, pooled; no download) "
         "or the mapping images' features.npy (one L2-normalised row per image, sorted order)",
     )
-    global_noise: float = setting(GLOBAL_NOISE_STD, "std of GLACE's training noise on the global descriptor", minimum=0)
+    global_noise: float = setting(
+        GLOBAL_NOISE_STD, "per-dimension std of the training noise on GLACE's global descriptor", minimum=0
+    )
     decoder_clusters: int = setting(
         1,
         "GLACE's position decoder: softmax over this many k-means centres of the cameras (1: the scene mean)",
