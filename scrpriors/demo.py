@@ -147,8 +147,8 @@ def run_demo(out: Path, config: DemoConfig) -> Path:
     )
     figures.trajectories(
         out / figure_names[1],
-        np.array([f.cam_to_world[:3, 3] for f in mapping.frames]),
-        np.array([f.cam_to_world[:3, 3] for f in queries.frames]),
+        mapping.camera_centres_n3(),
+        queries.camera_centres_n3(),
         {r.name: np.array([q.cam_to_world[:3, 3] for q in r.located.queries]) for r in runs},
     )
     predictors = {r.name: ScenePredictor(r.map_path) for r in runs}

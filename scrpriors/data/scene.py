@@ -84,5 +84,9 @@ class Scene:
     def has_depth(self) -> bool:
         return all(frame.depth is not None for frame in self.frames)
 
+    def camera_centres_n3(self) -> np.ndarray:
+        """(N, 3) world positions of the cameras; every frame needs a pose."""
+        return np.stack([frame.cam_to_world[:3, 3] for frame in self.frames])
+
     def subset(self, indices: list[int]) -> Scene:
         return Scene(self.root, tuple(self.frames[i] for i in indices), self.calibrated)

@@ -247,12 +247,14 @@ def _epoch_order(length: int, seed: int, epoch: int, device: torch.device) -> to
     return torch.randperm(length, generator=generator).to(device)
 
 
+MIN_CLUSTER_FRAMES = 2
+
+
 def _ensemble(scene: Scene, config: MappingConfig) -> tuple[list[np.ndarray], np.ndarray | None]:
     """Frame indices of each head (all frames for one head) and an ensemble's (N, 3) centres."""
     if config.clusters == 1:
         return [np.arange(len(scene))], None
-    centres = np.stack([frame.cam_to_world[:3, 3] for frame in scene.frames])
-    cluster_centres, labels = kmeans(centres, config.clusters, config.seed)
+    cluster_centres, labels = kmeans(scene.camera_centres_n3(), config.clusters, config.seed)
     groups = [np.flatnonzero(labels == cluster) for cluster in range(config.clusters)]
     if min(len(group) for group in groups) < MIN_CLUSTER_FRAMES:
         sizes = ", ".join(str(len(group)) for group in groups)
@@ -263,17 +265,11 @@ def _ensemble(scene: Scene, config: MappingConfig) -> tuple[list[np.ndarray], np
     return groups, cluster_centres
 
 
-MIN_CLUSTER_FRAMES = 2
-
-
-def _global_descriptors(
+def _pooled_descriptors(
     work: WorkFolder, scene: Scene, config: MappingConfig, encoder: nn.Module, device: torch.device
 ) -> tuple[GlobalDescriptor, torch.Tensor]:
-    """A GLACE map's descriptor and each mapping frame's (F, D) descriptor: from the file, or
-    pooled from the encoder's features of the un-augmented images, with the PCA fitted on them."""
-    if config.global_features != POOLED:
-        rows_fd = torch.from_numpy(read_features_file(Path(config.global_features), len(scene)))
-        return GlobalDescriptor(FILE, rows_fd.shape[1]), rows_fd
+    """The pooled descriptor and each mapping frame's (F, D) row: the encoder's features of the
+    un-augmented images, pooled, with the PCA fitted on them."""
     saved = work.load(DESCRIPTORS)
     if saved is not None:
         return GlobalDescriptor.from_state(saved["descriptor"]), saved["rows"]
@@ -292,7 +288,7 @@ def _global_descriptors(
 
 
 def _new_head(scene: Scene, config: MappingConfig, global_dimensions: int) -> Head:
-    centres = np.stack([frame.cam_to_world[:3, 3] for frame in scene.frames])
+    centres = scene.camera_centres_n3()
     if config.head == "ace":
         return Head(torch.from_numpy(centres.mean(0)).float(), config.num_head_blocks)
     origin = (
@@ -384,8 +380,10 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     map_path = check_output_file(map_path, "the map")
     prior, structure = _prior_and_structure(config)
     _check_scene(scene, prior)
-    if config.head == "glace" and config.global_features != POOLED:
-        read_features_file(Path(config.global_features), len(scene))
+    descriptor, descriptors_fd = None, None
+    if config.global_features != POOLED:  # read before any work: a bad file stops the run here
+        descriptors_fd = torch.from_numpy(read_features_file(Path(config.global_features), len(scene)))
+        descriptor = GlobalDescriptor(FILE, descriptors_fd.shape[1])
     groups, cluster_centres = _ensemble(scene, config)
     smallest = min(len(group) for group in groups)
     if config.decoder_clusters > smallest:
@@ -396,9 +394,8 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     torch.manual_seed(config.seed)
     encoder, encoder_identity = load_encoder(config.encoder)
     work = WorkFolder(map_path, _fingerprint(scene, config, encoder_identity))
-    descriptor, descriptors_fd = None, None
-    if config.head == "glace":
-        descriptor, descriptors_fd = _global_descriptors(work, scene, config, encoder, device)
+    if config.head == "glace" and descriptor is None:
+        descriptor, descriptors_fd = _pooled_descriptors(work, scene, config, encoder, device)
     runs = []
     for index, frames in enumerate(groups):
         rows = None if descriptors_fd is None else descriptors_fd[torch.from_numpy(frames)]
