@@ -7,7 +7,7 @@ runs (other priors or encoders) are kept in OUT/results.json and printed with th
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
         [--encoder random:0 | dense-sift | FILE] [--iterations N] [--short-side PX] [--cycle-beta1]
-        [--head glace [--global-features MAPPING.npy QUERY.npy]] [--clusters N]
+        [--head glace [--global-features MAPPING.npy QUERY.npy]] [--head-width W] [--clusters N]
 
 --clusters N maps an ensemble of N heads that share the preset's budget: each head gets
 1/N of the iterations and of the buffer, so that rows compare at the same mapping cost.
@@ -71,6 +71,7 @@ def main() -> None:
         default=1,
         help="an ensemble of this many heads, sharing the preset's budget (iterations and buffer split evenly)",
     )
+    parser.add_argument("--head-width", type=int, default=0, help="the head's hidden width (0: the head's own)")
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
     parser.add_argument("--solvers", nargs="+", default=["poselib"], choices=["poselib", "dsac"])
     parser.add_argument("--cycle-beta1", action="store_true", help="cycle AdamW's beta1 (PyTorch's one-cycle default)")
@@ -90,6 +91,7 @@ def main() -> None:
     for prior in args.priors:
         overrides = {"prior": prior, "encoder": args.encoder, "iterations": args.iterations}
         overrides |= {"short_side": args.short_side, "head": args.head, "clusters": args.clusters}
+        overrides["head_width"] = args.head_width
         mapping_features, query_features = args.global_features or (None, None)
         overrides["global_features"] = mapping_features
         config = config_from_preset(args.preset, **overrides, cycle_beta1=args.cycle_beta1)
@@ -102,6 +104,7 @@ def main() -> None:
         suffix = ".cycled-beta1" if config.cycle_beta1 else ""
         suffix += "" if config.short_side == SHORT_SIDE else f".short{config.short_side}"
         suffix += "" if config.head == "ace" else f".{config.head}"
+        suffix += "" if config.head_width == 0 else f".w{config.head_width}"
         descriptor = "pooled" if mapping_features is None else Path(mapping_features).name.split(".")[0]
         suffix += "" if descriptor == "pooled" else f".{descriptor}"
         suffix += "" if config.clusters == 1 else f".x{config.clusters}"
@@ -124,6 +127,7 @@ def main() -> None:
                     "iterations": result.iterations,
                     "buffer_size": config.buffer_size * config.clusters,
                     "head": config.head,
+                    "head_width": config.head_width or None,
                     "clusters": config.clusters,
                     "global_features": descriptor if config.head == "glace" else None,
                     "map_mb": map_path.stat().st_size / 1e6,
@@ -142,7 +146,7 @@ def main() -> None:
     def key(row: dict) -> tuple:
         # Rows from before the buffer column were all mapped with the cpu preset's 1M features.
         setting = row["iterations"], row.get("buffer_size", 1_000_000), row.get("short_side", SHORT_SIDE)
-        architecture = row.get("head", "ace"), row.get("clusters", 1), row.get("global_features")
+        architecture = row.get("head", "ace"), row.get("head_width"), row.get("clusters", 1), row.get("global_features")
         return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), *setting, *architecture
 
     measured = {key(r) for r in rows}
@@ -160,6 +164,7 @@ def main() -> None:
     for r in rows:
         clusters = r.get("clusters", 1)
         head = r.get("head", "ace") + ("" if clusters == 1 else f" x{clusters}")
+        head += f" w{r['head_width']}" if r.get("head_width") else ""
         head += f" ({r['global_features']})" if r.get("global_features") else ""
         cells = [head, r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
         cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", str(r.get("short_side", SHORT_SIDE))]

@@ -19,10 +19,14 @@ def resolve_device(name: str = "auto") -> torch.device:
     return torch.device(name)
 
 
+def autocast_dtype(device: torch.device) -> torch.dtype:
+    """The mixed-precision compute type: bf16 on the CPU, fp16 on CUDA."""
+    return torch.bfloat16 if device.type == "cpu" else torch.float16
+
+
 def autocast(device: torch.device) -> contextlib.AbstractContextManager:
     """bf16 autocast on the CPU (fp32 master weights), fp16 AMP on CUDA."""
-    dtype = torch.bfloat16 if device.type == "cpu" else torch.float16
-    return torch.autocast(device_type=device.type, dtype=dtype)
+    return torch.autocast(device_type=device.type, dtype=autocast_dtype(device))
 
 
 @contextlib.contextmanager

@@ -89,6 +89,23 @@ def test_the_global_noise_is_applied_in_training_only():
     np.testing.assert_allclose(first, expected, rtol=0.03, atol=0.03)  # bf16 inference
 
 
+@pytest.mark.parametrize("width", [GLACE_WIDTH, 512])
+def test_one_images_descriptor_folded_into_the_first_layer_equals_the_concatenated_input(width):
+    torch.manual_seed(0)
+    head = Head(torch.randn(4, 3), 1, in_channels=768, width=width).eval()  # 512: the skip is a layer too
+    local_nc = torch.randn(50, 512)
+    global_d = torch.nn.functional.normalize(torch.randn(256), dim=0)
+    with torch.no_grad():
+        concatenated = head(torch.cat([global_d.expand(50, -1), local_nc], 1))
+        torch.testing.assert_close(head(local_nc, global_d), concatenated)
+        # The inference copy (bf16 hidden layers) stays within bf16's error of the fp32 head.
+        head.for_inference(torch.bfloat16)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            folded_bf16 = head(local_nc.bfloat16(), global_d)
+    assert folded_bf16.dtype == torch.float32 and head.fc3.weight.dtype == torch.float32
+    torch.testing.assert_close(folded_bf16, concatenated, rtol=0.05, atol=0.02)
+
+
 def test_training_batches_carry_noisy_descriptors_that_a_resumed_run_redraws():
     descriptors_fd = torch.nn.functional.normalize(torch.randn(3, 256), dim=1)
     global_input = trainer._GlobalInput(descriptors_fd, 0.1, seed=0)

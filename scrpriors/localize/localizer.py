@@ -19,11 +19,10 @@ from scrpriors.localize.pose_file import pose_line, write_pose_file
 from scrpriors.localize.ransac import PoseEstimate, RansacConfig, estimate_pose
 from scrpriors.mapfile import load_map
 from scrpriors.nets.encoder import load_encoder
-from scrpriors.nets.global_input import head_input
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import SHORT_SIDE, image_features
 from scrpriors.output_paths import check_output_file
-from scrpriors.runtime import inference_context, resolve_device
+from scrpriors.runtime import autocast_dtype, inference_context, resolve_device
 from scrpriors.settings import setting
 
 
@@ -68,7 +67,7 @@ class ScenePredictor:
         self.device = resolve_device(device)
         self.scene_map = load_map(map_path)
         for head in self.scene_map.heads:
-            head.to(self.device).eval()
+            head.to(self.device).for_inference(autocast_dtype(self.device))
         self.encoder = self._encoder(encoder).to(self.device, memory_format=torch.channels_last)
 
     def _encoder(self, override: str | None) -> nn.Module:
@@ -83,20 +82,28 @@ class ScenePredictor:
             )
         return encoder
 
+    def features(self, frame: Frame) -> tuple[torch.Tensor, np.ndarray, Intrinsics]:
+        """The frame's (1, 512, h, w) encoder features, the (h * w, 2) pixels they see, and the
+        intrinsics of the resized image those pixels refer to."""
+        return image_features(
+            self.encoder, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side
+        )
+
+    def coordinates(self, features_1chw: torch.Tensor, global_d: torch.Tensor | None = None) -> list[np.ndarray]:
+        """(h * w, 3) world coordinates from each head. `global_d` is the frame's descriptor
+        from a features.npy; a map with the pooled descriptor computes its own."""
+        descriptor = self.scene_map.global_descriptor
+        if descriptor is not None and global_d is None:
+            global_d = descriptor.from_features(features_1chw)[0]
+        return [head_coordinates(head, features_1chw, global_d) for head in self.scene_map.heads]
+
     def predict_heads(
         self, frame: Frame, global_d: torch.Tensor | None = None
     ) -> tuple[np.ndarray, list[np.ndarray], Intrinsics]:
         """(N, 2) pixels, (N, 3) world coordinates from each head, and the intrinsics of the
-        resized image the pixels refer to. `global_d` is the frame's descriptor from a
-        features.npy; a map with the pooled descriptor computes its own."""
-        features, pixels_n2, intrinsics = image_features(
-            self.encoder, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side
-        )
-        descriptor = self.scene_map.global_descriptor
-        if descriptor is not None and global_d is None:
-            global_d = descriptor.from_features(features)[0]
-        coords = [head_coordinates(head, features, global_d) for head in self.scene_map.heads]
-        return pixels_n2, coords, intrinsics
+        resized image the pixels refer to; `global_d` as for `coordinates`."""
+        features, pixels_n2, intrinsics = self.features(frame)
+        return pixels_n2, self.coordinates(features, global_d), intrinsics
 
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
         """(N, 2) pixels, (N, 3) world coordinates, and the intrinsics of the resized image
@@ -118,7 +125,7 @@ def head_coordinates(head: Head, features_1chw: torch.Tensor, global_d: torch.Te
             coords_b3hw = head.predict_map(features_1chw)
             return coords_b3hw[0].float().reshape(3, -1).T.cpu().numpy()
         local_nc = features_1chw[0].flatten(1).T
-        coords_n3 = head(head_input(local_nc, global_d.to(local_nc.device).expand(len(local_nc), -1)))
+        coords_n3 = head(local_nc, global_d.to(local_nc.device))
         return coords_n3.float().cpu().numpy()
 
 

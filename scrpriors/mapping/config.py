@@ -65,6 +65,9 @@ class MappingConfig:
         "'ace', or 'glace': each image's global descriptor joins the local features (GLACE, 768-wide head)",
         choices=HEADS,
     )
+    head_width: int = setting(
+        0, "the head's hidden width; 0: the architecture's own (ACE 512, GLACE 768). Narrower is faster", minimum=0
+    )
     global_features: str = setting(
         POOLED,
         "--head glace's descriptors: 'pooled' (our encoder's features, pooled; no download) "

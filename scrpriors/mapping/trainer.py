@@ -28,7 +28,7 @@ from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
 from scrpriors.mapping.priors import PRIORS, Prior, build_prior
 from scrpriors.nets.encoder import FEATURE_DIM, EncoderIdentity, load_encoder
 from scrpriors.nets.global_input import head_input
-from scrpriors.nets.head import GLACE_WIDTH, Head
+from scrpriors.nets.head import GLACE_WIDTH, HEAD_WIDTH, Head
 from scrpriors.nets.image_input import image_features
 from scrpriors.output_paths import check_output_file
 from scrpriors.priors.depth_prior import load_depth_prior
@@ -290,12 +290,14 @@ def _pooled_descriptors(
 def _new_head(scene: Scene, config: MappingConfig, global_dimensions: int) -> Head:
     centres = scene.camera_centres_n3()
     if config.head == "ace":
-        return Head(torch.from_numpy(centres.mean(0)).float(), config.num_head_blocks)
+        width = config.head_width or HEAD_WIDTH
+        return Head(torch.from_numpy(centres.mean(0)).float(), config.num_head_blocks, width=width)
     origin = (
         centres.mean(0) if config.decoder_clusters == 1 else kmeans(centres, config.decoder_clusters, config.seed)[0]
     )
     in_channels = global_dimensions + FEATURE_DIM
-    return Head(torch.from_numpy(origin).float(), config.num_head_blocks, in_channels=in_channels, width=GLACE_WIDTH)
+    width = config.head_width or GLACE_WIDTH
+    return Head(torch.from_numpy(origin).float(), config.num_head_blocks, in_channels=in_channels, width=width)
 
 
 @dataclass

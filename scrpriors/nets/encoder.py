@@ -47,17 +47,17 @@ class Encoder(nn.Module):
 
     def forward(self, image_b1hw: torch.Tensor) -> torch.Tensor:
         """(B, 1, H, W) normalised grayscale -> (B, 512, H/8, W/8) features."""
-        x = F.relu(self.conv1(image_b1hw))
-        x = F.relu(self.conv2(x))
-        x = F.relu(self.conv3(x))
-        res = F.relu(self.conv4(x))
-        x = F.relu(self.res1_conv1(res))
-        x = F.relu(self.res1_conv2(x))
-        x = F.relu(self.res1_conv3(x))
+        x = F.relu(self.conv1(image_b1hw), inplace=True)
+        x = F.relu(self.conv2(x), inplace=True)
+        x = F.relu(self.conv3(x), inplace=True)
+        res = F.relu(self.conv4(x), inplace=True)
+        x = F.relu(self.res1_conv1(res), inplace=True)
+        x = F.relu(self.res1_conv2(x), inplace=True)
+        x = F.relu(self.res1_conv3(x), inplace=True)
         res = res + x
-        x = F.relu(self.res2_conv1(res))
-        x = F.relu(self.res2_conv2(x))
-        x = F.relu(self.res2_conv3(x))
+        x = F.relu(self.res2_conv1(res), inplace=True)
+        x = F.relu(self.res2_conv2(x), inplace=True)
+        x = F.relu(self.res2_conv3(x), inplace=True)
         return self.res2_skip(res) + x
 
 

@@ -34,8 +34,15 @@ class PointwiseLinear(nn.Module):
         self.weight = nn.Parameter(conv.weight.detach())
         self.bias = nn.Parameter(conv.bias.detach())
 
-    def forward(self, x_nc: torch.Tensor) -> torch.Tensor:
-        return F.linear(x_nc, self.weight.flatten(1), self.bias)
+    def forward(self, x_nc: torch.Tensor, prefix_d: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, in) -> (N, out). With a (D,) `prefix_d`, `x_nc` is (N, in - D) and the layer
+        sees [prefix_d, x_nc] in every row; the prefix's share is folded into the bias."""
+        weight = self.weight.flatten(1)
+        if prefix_d is None:
+            return F.linear(x_nc, weight, self.bias)
+        split = prefix_d.numel()
+        bias = torch.addmv(self.bias.float(), weight[:, :split].float(), prefix_d.float())
+        return F.linear(x_nc, weight[:, split:], bias)
 
 
 def decode_positions(logits_nk: torch.Tensor, centres_k3: torch.Tensor) -> torch.Tensor:
@@ -90,18 +97,28 @@ class Head(nn.Module):
     def _block(self, block: int, layer: int) -> PointwiseLinear:
         return getattr(self, f"{block}c{layer}")
 
-    def forward(self, features_nc: torch.Tensor) -> torch.Tensor:
-        x = F.relu(self.res3_conv1(features_nc))
-        x = F.relu(self.res3_conv2(x))
-        x = F.relu(self.res3_conv3(x))
-        res = self.head_skip(features_nc) + x
+    def _skip(self, features_nc: torch.Tensor, global_d: torch.Tensor | None) -> torch.Tensor:
+        if global_d is None:
+            return self.head_skip(features_nc)
+        if isinstance(self.head_skip, PointwiseLinear):
+            return self.head_skip(features_nc, global_d)
+        return torch.cat([global_d.to(features_nc.dtype).expand(len(features_nc), -1), features_nc], 1)
+
+    def forward(self, features_nc: torch.Tensor, global_d: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, in_channels) features -> (N, 3). Given one image's (D,) global descriptor
+        `global_d`, `features_nc` is only its (N, in_channels - D) local part: the descriptor's
+        share of the first layer is computed once, not for N concatenated rows (test time)."""
+        x = F.relu(self.res3_conv1(features_nc, global_d), inplace=True)
+        x = F.relu(self.res3_conv2(x), inplace=True)
+        x = F.relu(self.res3_conv3(x), inplace=True)
+        res = self._skip(features_nc, global_d) + x
         for block in range(self.num_head_blocks):
-            x = F.relu(self._block(block, 0)(res))
-            x = F.relu(self._block(block, 1)(x))
-            x = F.relu(self._block(block, 2)(x))
+            x = F.relu(self._block(block, 0)(res), inplace=True)
+            x = F.relu(self._block(block, 1)(x), inplace=True)
+            x = F.relu(self._block(block, 2)(x), inplace=True)
             res = res + x
-        x = F.relu(self.fc1(res))
-        x = F.relu(self.fc2(x))
+        x = F.relu(self.fc1(res), inplace=True)
+        x = F.relu(self.fc2(x), inplace=True)
         # The last layers stay in fp32 under bf16 autocast: coordinates need their precision.
         with torch.autocast(device_type=x.device.type, enabled=False):
             if self.decodes_positions:
@@ -116,6 +133,15 @@ class Head(nn.Module):
             else:
                 xyz = out
             return xyz + origin_n3
+
+    def for_inference(self, dtype: torch.dtype) -> Head:
+        """This head, in eval mode, with its hidden layers stored in `dtype` (autocast's compute
+        type) so that prediction skips autocast's weight casts on every call; the output layers
+        stay fp32. In place, for a head that is done training."""
+        for name, layer in self.named_children():
+            if name not in ("fcc", "fc3"):
+                layer.to(dtype)
+        return self.eval()
 
     def predict_map(self, features_bchw: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) features -> (B, 3, H, W) scene coordinates."""
