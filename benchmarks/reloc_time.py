@@ -49,8 +49,9 @@ def main() -> None:
             predicted = time.perf_counter()
             estimate = most_inliers([estimate_pose(pixels_n2, coords_n3, intrinsics, ransac) for coords_n3 in coords])
             solved = time.perf_counter()
-            for stage, (begin, end) in zip(STAGES, [(start, encoded), (encoded, predicted), (predicted, solved)]):
-                seconds[path][stage].append(end - begin)
+            marks = [start, encoded, predicted, solved]
+            for index, stage in enumerate(STAGES):
+                seconds[path][stage].append(marks[index + 1] - marks[index])
             errors[path].append(pose_errors(estimate.cam_to_world, frame.cam_to_world))
     print(
         f"\n{len(scene)} queries of {args.query}, {platform.processor() or platform.machine()}, "

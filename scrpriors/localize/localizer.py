@@ -85,9 +85,7 @@ class ScenePredictor:
     def features(self, frame: Frame) -> tuple[torch.Tensor, np.ndarray, Intrinsics]:
         """The frame's (1, 512, h, w) encoder features, the (h * w, 2) pixels they see, and the
         intrinsics of the resized image those pixels refer to."""
-        return image_features(
-            self.encoder, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side
-        )
+        return image_features(self.encoder, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side)
 
     def coordinates(self, features_1chw: torch.Tensor, global_d: torch.Tensor | None = None) -> list[np.ndarray]:
         """(h * w, 3) world coordinates from each head. `global_d` is the frame's descriptor
