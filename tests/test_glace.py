@@ -296,11 +296,12 @@ def test_the_cli_maps_and_localizes_glace_with_features_files_and_ensembles(data
     rows = np.linalg.qr(np.random.default_rng(0).normal(size=(16, 16)))[0][:4].astype(np.float32)
     np.save(tmp_path / "features.npy", rows)
     glace = ["--head", "glace", "--global-features", str(tmp_path / "features.npy")]
-    glace += ["--decoder-clusters", "2", "--global-noise", "0.05"]
+    glace += ["--decoder-clusters", "2", "--global-noise", "0.05", "--head-width", "64"]
     assert main(["map", scene, str(tmp_path / "g.pt"), *tiny, *glace]) == 0
     recorded = load_map(tmp_path / "g.pt")
     assert recorded.global_descriptor == GlobalDescriptor(FILE, 16) and recorded.config["global_noise"] == 0.05
     assert recorded.heads[0].centers.shape[1] == 2
+    assert recorded.heads[0].fc1.weight.shape[:2] == (64, 64) and recorded.heads[0].head_skip.weight.shape[1] == 16 + 512
     query = ["--frames", "every:250", "--global-features", str(tmp_path / "features.npy")]
     assert main(["localize", str(tmp_path / "g.pt"), scene, *query, "--poses-out", str(tmp_path / "g.txt")]) == 0
     assert len((tmp_path / "g.txt").read_text().splitlines()) == 4

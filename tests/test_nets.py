@@ -85,6 +85,18 @@ def test_official_head_state_dict_loads_and_matches_conv_forward():
         )
 
 
+def test_the_inference_copy_of_a_head_predicts_what_the_trained_head_does():
+    state = official_head_state()
+    features = torch.randn(1, 512, 6, 8)
+    with torch.no_grad():
+        expected = conv_head_reference(state, features)
+        head = Head.from_state_dict(state).for_inference(torch.bfloat16)  # fused bf16 layers on the CPU
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            predicted = head.predict_map(features.bfloat16())
+    assert predicted.dtype == torch.float32
+    torch.testing.assert_close(predicted, expected, atol=0.02, rtol=0.02)
+
+
 def test_map_file_round_trip_and_bare_ace_head(tmp_path):
     head = Head.from_state_dict(official_head_state())
     _, identity = load_encoder("random:3")

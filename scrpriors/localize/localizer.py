@@ -18,7 +18,7 @@ from scrpriors.global_features.descriptor import FILE
 from scrpriors.localize.pose_file import pose_line, write_pose_file
 from scrpriors.localize.ransac import PoseEstimate, RansacConfig, estimate_pose
 from scrpriors.mapfile import load_map
-from scrpriors.nets.encoder import load_encoder
+from scrpriors.nets.encoder import for_inference, load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import SHORT_SIDE, image_features
 from scrpriors.output_paths import check_output_file
@@ -68,7 +68,9 @@ class ScenePredictor:
         self.scene_map = load_map(map_path)
         for head in self.scene_map.heads:
             head.to(self.device).for_inference(autocast_dtype(self.device))
-        self.encoder = self._encoder(encoder).to(self.device, memory_format=torch.channels_last)
+        self.encoder = for_inference(
+            self._encoder(encoder).to(self.device, memory_format=torch.channels_last), autocast_dtype(self.device)
+        )
 
     def _encoder(self, override: str | None) -> nn.Module:
         recorded = self.scene_map.encoder

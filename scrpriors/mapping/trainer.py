@@ -26,14 +26,14 @@ from scrpriors.mapping.clusters import kmeans
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
 from scrpriors.mapping.priors import PRIORS, Prior, build_prior
-from scrpriors.nets.encoder import FEATURE_DIM, EncoderIdentity, load_encoder
+from scrpriors.nets.encoder import FEATURE_DIM, EncoderIdentity, for_inference, load_encoder
 from scrpriors.nets.global_input import head_input
 from scrpriors.nets.head import GLACE_WIDTH, HEAD_WIDTH, Head
 from scrpriors.nets.image_input import image_features
 from scrpriors.output_paths import check_output_file
 from scrpriors.priors.depth_prior import load_depth_prior
 from scrpriors.resumable import WorkFolder, check_finite
-from scrpriors.runtime import autocast, resolve_device
+from scrpriors.runtime import autocast, autocast_dtype, resolve_device
 
 logger = logging.getLogger(__name__)
 
@@ -395,6 +395,7 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
     encoder, encoder_identity = load_encoder(config.encoder)
+    encoder = for_inference(encoder.to(device), autocast_dtype(device))  # frozen: it only predicts
     work = WorkFolder(map_path, _fingerprint(scene, config, encoder_identity))
     if config.head == "glace" and descriptor is None:
         descriptor, descriptors_fd = _pooled_descriptors(work, scene, config, encoder, device)

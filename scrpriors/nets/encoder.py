@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from torch import nn
+
+from scrpriors.nets.fused_relu import conv_relu
 
 logger = logging.getLogger(__name__)
 
@@ -47,18 +48,27 @@ class Encoder(nn.Module):
 
     def forward(self, image_b1hw: torch.Tensor) -> torch.Tensor:
         """(B, 1, H, W) normalised grayscale -> (B, 512, H/8, W/8) features."""
-        x = F.relu(self.conv1(image_b1hw), inplace=True)
-        x = F.relu(self.conv2(x), inplace=True)
-        x = F.relu(self.conv3(x), inplace=True)
-        res = F.relu(self.conv4(x), inplace=True)
-        x = F.relu(self.res1_conv1(res), inplace=True)
-        x = F.relu(self.res1_conv2(x), inplace=True)
-        x = F.relu(self.res1_conv3(x), inplace=True)
+        x = conv_relu(self.conv1, image_b1hw)
+        x = conv_relu(self.conv2, x)
+        x = conv_relu(self.conv3, x)
+        res = conv_relu(self.conv4, x)
+        x = conv_relu(self.res1_conv1, res)
+        x = conv_relu(self.res1_conv2, x)
+        x = conv_relu(self.res1_conv3, x)
         res = res + x
-        x = F.relu(self.res2_conv1(res), inplace=True)
-        x = F.relu(self.res2_conv2(x), inplace=True)
-        x = F.relu(self.res2_conv3(x), inplace=True)
+        x = conv_relu(self.res2_conv1, res)
+        x = conv_relu(self.res2_conv2, x)
+        x = conv_relu(self.res2_conv3, x)
         return self.res2_skip(res) + x
+
+
+def for_inference(encoder: nn.Module, dtype: torch.dtype) -> nn.Module:
+    """`encoder` ready for prediction, in eval mode: ACE's encoder with its weights stored in
+    `dtype` (autocast's compute type: no weight casts on every call, and on the CPU each
+    convolution fuses its ReLU); other encoders as they are. In place."""
+    if isinstance(encoder, Encoder):
+        encoder.to(dtype)
+    return encoder.eval()
 
 
 @dataclass(frozen=True)

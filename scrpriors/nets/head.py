@@ -18,6 +18,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from scrpriors.nets.fused_relu import linear_relu
+
 HEAD_WIDTH = 512
 GLACE_WIDTH = 768
 """GLACE's head width: its input is [256-d global descriptor, 512-d local feature]."""
@@ -34,15 +36,21 @@ class PointwiseLinear(nn.Module):
         self.weight = nn.Parameter(conv.weight.detach())
         self.bias = nn.Parameter(conv.bias.detach())
 
+    def _weight_bias(self, prefix_d: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        weight = self.weight.flatten(1)
+        if prefix_d is None:
+            return weight, self.bias
+        split = prefix_d.numel()
+        return weight[:, split:], torch.addmv(self.bias.float(), weight[:, :split].float(), prefix_d.float())
+
     def forward(self, x_nc: torch.Tensor, prefix_d: torch.Tensor | None = None) -> torch.Tensor:
         """(N, in) -> (N, out). With a (D,) `prefix_d`, `x_nc` is (N, in - D) and the layer
         sees [prefix_d, x_nc] in every row; the prefix's share is folded into the bias."""
-        weight = self.weight.flatten(1)
-        if prefix_d is None:
-            return F.linear(x_nc, weight, self.bias)
-        split = prefix_d.numel()
-        bias = torch.addmv(self.bias.float(), weight[:, :split].float(), prefix_d.float())
-        return F.linear(x_nc, weight[:, split:], bias)
+        return F.linear(x_nc, *self._weight_bias(prefix_d))
+
+    def relu(self, x_nc: torch.Tensor, prefix_d: torch.Tensor | None = None) -> torch.Tensor:
+        """ReLU of `forward`, fused into the product for bf16 inference on the CPU."""
+        return linear_relu(x_nc, *self._weight_bias(prefix_d))
 
 
 def decode_positions(logits_nk: torch.Tensor, centres_k3: torch.Tensor) -> torch.Tensor:
@@ -108,17 +116,17 @@ class Head(nn.Module):
         """(N, in_channels) features -> (N, 3). Given one image's (D,) global descriptor
         `global_d`, `features_nc` is only its (N, in_channels - D) local part: the descriptor's
         share of the first layer is computed once, not for N concatenated rows (test time)."""
-        x = F.relu(self.res3_conv1(features_nc, global_d), inplace=True)
-        x = F.relu(self.res3_conv2(x), inplace=True)
-        x = F.relu(self.res3_conv3(x), inplace=True)
+        x = self.res3_conv1.relu(features_nc, global_d)
+        x = self.res3_conv2.relu(x)
+        x = self.res3_conv3.relu(x)
         res = self._skip(features_nc, global_d) + x
         for block in range(self.num_head_blocks):
-            x = F.relu(self._block(block, 0)(res), inplace=True)
-            x = F.relu(self._block(block, 1)(x), inplace=True)
-            x = F.relu(self._block(block, 2)(x), inplace=True)
+            x = self._block(block, 0).relu(res)
+            x = self._block(block, 1).relu(x)
+            x = self._block(block, 2).relu(x)
             res = res + x
-        x = F.relu(self.fc1(res), inplace=True)
-        x = F.relu(self.fc2(x), inplace=True)
+        x = self.fc1.relu(res)
+        x = self.fc2.relu(x)
         # The last layers stay in fp32 under bf16 autocast: coordinates need their precision.
         with torch.autocast(device_type=x.device.type, enabled=False):
             if self.decodes_positions:
