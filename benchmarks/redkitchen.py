@@ -7,7 +7,7 @@ runs (other priors or encoders) are kept in OUT/results.json and printed with th
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
         [--encoder random:0 | dense-sift | FILE] [--iterations N] [--short-side PX] [--cycle-beta1]
-        [--head glace [--global-features MAPPING.npy QUERY.npy]] [--head-width W] [--clusters N]
+        [--head glace [--global-features MAPPING.npy QUERY.npy]] [--head-width W] [--clusters N] [--seed S]
 
 --clusters N maps an ensemble of N heads that share the preset's budget: each head gets
 1/N of the iterations and of the buffer, so that rows compare at the same mapping cost.
@@ -71,6 +71,7 @@ def main() -> None:
         default=1,
         help="an ensemble of this many heads, sharing the preset's budget (iterations and buffer split evenly)",
     )
+    parser.add_argument("--seed", type=int, default=0, help="mapping seed (rows of other seeds are kept apart)")
     parser.add_argument("--head-width", type=int, default=0, help="the head's hidden width (0: the head's own)")
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
     parser.add_argument("--solvers", nargs="+", default=["poselib"], choices=["poselib", "dsac"])
@@ -91,7 +92,7 @@ def main() -> None:
     for prior in args.priors:
         overrides = {"prior": prior, "encoder": args.encoder, "iterations": args.iterations}
         overrides |= {"short_side": args.short_side, "head": args.head, "clusters": args.clusters}
-        overrides["head_width"] = args.head_width
+        overrides |= {"head_width": args.head_width, "seed": args.seed}
         mapping_features, query_features = args.global_features or (None, None)
         overrides["global_features"] = mapping_features
         config = config_from_preset(args.preset, **overrides, cycle_beta1=args.cycle_beta1)
@@ -108,6 +109,7 @@ def main() -> None:
         descriptor = "pooled" if mapping_features is None else Path(mapping_features).name.split(".")[0]
         suffix += "" if descriptor == "pooled" else f".{descriptor}"
         suffix += "" if config.clusters == 1 else f".x{config.clusters}"
+        suffix += "" if config.seed == 0 else f".seed{config.seed}"
         map_path = args.out / f"{prior}.{encoder_stem}.{config.iterations}{suffix}.map.pt"
         start = time.perf_counter()
         result = map_scene(mapping_scene, map_path, config)
@@ -128,6 +130,7 @@ def main() -> None:
                     "buffer_size": config.buffer_size * config.clusters,
                     "head": config.head,
                     "head_width": config.head_width or None,
+                    "seed": config.seed,
                     "clusters": config.clusters,
                     "global_features": descriptor if config.head == "glace" else None,
                     "map_mb": map_path.stat().st_size / 1e6,
@@ -147,7 +150,8 @@ def main() -> None:
         # Rows from before the buffer column were all mapped with the cpu preset's 1M features.
         setting = row["iterations"], row.get("buffer_size", 1_000_000), row.get("short_side", SHORT_SIDE)
         architecture = row.get("head", "ace"), row.get("head_width"), row.get("clusters", 1), row.get("global_features")
-        return row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), *setting, *architecture
+        run = row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), row.get("seed", 0)
+        return *run, *setting, *architecture
 
     measured = {key(r) for r in rows}
     rows = [r for r in earlier if key(r) not in measured] + rows
@@ -165,6 +169,7 @@ def main() -> None:
         clusters = r.get("clusters", 1)
         head = r.get("head", "ace") + ("" if clusters == 1 else f" x{clusters}")
         head += f" w{r['head_width']}" if r.get("head_width") else ""
+        head += f" seed {r['seed']}" if r.get("seed") else ""
         head += f" ({r['global_features']})" if r.get("global_features") else ""
         cells = [head, r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
         cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", str(r.get("short_side", SHORT_SIDE))]

@@ -6,7 +6,8 @@ Each query is localized against every map in turn before the next query, so that
 spell of the machine falls on all maps alike (separate runs here differ by 15 % or more).
 Prints, per map, % at 5cm/5deg, the mean ms per query end to end (as `localize` and
 benchmarks/redkitchen.py report it) and the median ms of each stage: image loading and
-encoder, the heads (with the global descriptor), and RANSAC over every head's coordinates.
+encoder, the heads (with the global descriptor), and RANSAC over every head's coordinates
+(and its mean: hard queries run RANSAC to its iteration cap).
 """
 
 from __future__ import annotations
@@ -57,13 +58,14 @@ def main() -> None:
         f"\n{len(scene)} queries of {args.query}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} threads, {date.today()}\n"
     )
-    print("| map | heads | 5cm/5deg % | ms per query (mean) | encoder ms | heads ms | RANSAC ms |")
+    print("| map | heads | 5cm/5deg % | ms per query (mean) | encoder ms | heads ms | RANSAC ms (mean) |")
     print("|---|---|---|---|---|---|---|")
     for path, predictor in zip(args.maps, predictors, strict=True):
         summary = summarise(*np.array(errors[path]).T)
         stages = seconds[path]
         total_ms = 1000 * np.mean(np.sum([stages[stage] for stage in STAGES], axis=0))
         medians = " | ".join(f"{1000 * np.median(stages[stage]):.0f}" for stage in STAGES)
+        medians += f" ({1000 * np.mean(stages['ransac']):.0f})"
         print(
             f"| {path.name} | {len(predictor.scene_map.heads)} | {summary.percent_within['5cm/5deg']:.1f} | "
             f"{total_ms:.0f} | {medians} |"
