@@ -301,7 +301,8 @@ def test_the_cli_maps_and_localizes_glace_with_features_files_and_ensembles(data
     recorded = load_map(tmp_path / "g.pt")
     assert recorded.global_descriptor == GlobalDescriptor(FILE, 16) and recorded.config["global_noise"] == 0.05
     assert recorded.heads[0].centers.shape[1] == 2
-    assert recorded.heads[0].fc1.weight.shape[:2] == (64, 64) and recorded.heads[0].head_skip.weight.shape[1] == 16 + 512
+    narrow = recorded.heads[0]
+    assert narrow.fc1.weight.shape[:2] == (64, 64) and narrow.head_skip.weight.shape[1] == 16 + 512
     query = ["--frames", "every:250", "--global-features", str(tmp_path / "features.npy")]
     assert main(["localize", str(tmp_path / "g.pt"), scene, *query, "--poses-out", str(tmp_path / "g.txt")]) == 0
     assert len((tmp_path / "g.txt").read_text().splitlines()) == 4
