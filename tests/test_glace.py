@@ -99,7 +99,7 @@ def test_one_images_descriptor_folded_into_the_first_layer_equals_the_concatenat
         concatenated = head(torch.cat([global_d.expand(50, -1), local_nc], 1))
         torch.testing.assert_close(head(local_nc, global_d), concatenated)
         # The inference copy (bf16 hidden layers) stays within bf16's error of the fp32 head.
-        head.for_inference(torch.bfloat16)
+        head.for_inference(torch.device("cpu"))
         with torch.autocast("cpu", dtype=torch.bfloat16):
             folded_bf16 = head(local_nc.bfloat16(), global_d)
     assert folded_bf16.dtype == torch.float32 and head.fc3.weight.dtype == torch.float32

@@ -90,7 +90,7 @@ def test_the_inference_copy_of_a_head_predicts_what_the_trained_head_does():
     features = torch.randn(1, 512, 6, 8)
     with torch.no_grad():
         expected = conv_head_reference(state, features)
-        head = Head.from_state_dict(state).for_inference(torch.bfloat16)  # fused bf16 layers on the CPU
+        head = Head.from_state_dict(state).for_inference(torch.device("cpu"))  # fused bf16 layers on the CPU
         with torch.autocast("cpu", dtype=torch.bfloat16):
             predicted = head.predict_map(features.bfloat16())
     assert predicted.dtype == torch.float32

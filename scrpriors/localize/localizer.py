@@ -22,7 +22,7 @@ from scrpriors.nets.encoder import for_inference, load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import SHORT_SIDE, image_features
 from scrpriors.output_paths import check_output_file
-from scrpriors.runtime import autocast_dtype, inference_context, resolve_device
+from scrpriors.runtime import inference_context, resolve_device
 from scrpriors.settings import setting
 
 
@@ -67,10 +67,8 @@ class ScenePredictor:
         self.device = resolve_device(device)
         self.scene_map = load_map(map_path)
         for head in self.scene_map.heads:
-            head.to(self.device).for_inference(autocast_dtype(self.device))
-        self.encoder = for_inference(
-            self._encoder(encoder).to(self.device, memory_format=torch.channels_last), autocast_dtype(self.device)
-        )
+            head.for_inference(self.device)
+        self.encoder = for_inference(self._encoder(encoder), self.device)
 
     def _encoder(self, override: str | None) -> nn.Module:
         recorded = self.scene_map.encoder

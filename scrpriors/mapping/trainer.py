@@ -33,7 +33,7 @@ from scrpriors.nets.image_input import image_features
 from scrpriors.output_paths import check_output_file
 from scrpriors.priors.depth_prior import load_depth_prior
 from scrpriors.resumable import WorkFolder, check_finite
-from scrpriors.runtime import autocast, autocast_dtype, resolve_device
+from scrpriors.runtime import autocast, resolve_device
 
 logger = logging.getLogger(__name__)
 
@@ -148,7 +148,6 @@ def _buffer(
         logger.info("resuming with the saved buffer %s", path)
         return TrainingBuffer.load(path), 0.0
     start = time.perf_counter()
-    encoder = encoder.to(device, memory_format=torch.channels_last)
     rng = np.random.default_rng(config.seed + part.index)
     buffer = build_buffer(scene, encoder, config, use_depth, device, rng)
     write_atomically(path, buffer.save)
@@ -273,7 +272,6 @@ def _pooled_descriptors(
     saved = work.load(DESCRIPTORS)
     if saved is not None:
         return GlobalDescriptor.from_state(saved["descriptor"]), saved["rows"]
-    encoder = encoder.to(device, memory_format=torch.channels_last)
     pooled_fc = torch.cat(
         [
             pool(image_features(encoder, frame.load_rgb(), frame.intrinsics, device, config.short_side)[0]).cpu()
@@ -395,7 +393,7 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
     encoder, encoder_identity = load_encoder(config.encoder)
-    encoder = for_inference(encoder.to(device), autocast_dtype(device))  # frozen: it only predicts
+    encoder = for_inference(encoder, device)  # frozen: it only predicts
     work = WorkFolder(map_path, _fingerprint(scene, config, encoder_identity))
     if config.head == "glace" and descriptor is None:
         descriptor, descriptors_fd = _pooled_descriptors(work, scene, config, encoder, device)

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from scrpriors.nets.fused_relu import conv_relu
+from scrpriors.runtime import autocast_dtype
 
 logger = logging.getLogger(__name__)
 
@@ -62,12 +63,13 @@ class Encoder(nn.Module):
         return self.res2_skip(res) + x
 
 
-def for_inference(encoder: nn.Module, dtype: torch.dtype) -> nn.Module:
-    """`encoder` ready for prediction, in eval mode: ACE's encoder with its weights stored in
-    `dtype` (autocast's compute type: no weight casts on every call, and on the CPU each
-    convolution fuses its ReLU); other encoders as they are. In place."""
+def for_inference(encoder: nn.Module, device: torch.device) -> nn.Module:
+    """`encoder` ready for prediction on `device`: channels-last, in eval mode, and for ACE's
+    encoder its weights stored in the device's autocast type (no weight casts on every call,
+    and on the CPU each convolution fuses its ReLU). In place."""
+    encoder = encoder.to(device, memory_format=torch.channels_last)
     if isinstance(encoder, Encoder):
-        encoder.to(dtype)
+        encoder.to(autocast_dtype(device))
     return encoder.eval()
 
 

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from scrpriors.nets.fused_relu import linear_relu
+from scrpriors.runtime import autocast_dtype
 
 HEAD_WIDTH = 512
 GLACE_WIDTH = 768
@@ -142,13 +143,14 @@ class Head(nn.Module):
                 xyz = out
             return xyz + origin_n3
 
-    def for_inference(self, dtype: torch.dtype) -> Head:
-        """This head, in eval mode, with its hidden layers stored in `dtype` (autocast's compute
-        type) so that prediction skips autocast's weight casts on every call; the output layers
-        stay fp32. In place, for a head that is done training."""
+    def for_inference(self, device: torch.device) -> Head:
+        """This head on `device`, in eval mode, with its hidden layers stored in the device's
+        autocast type so that prediction skips autocast's weight casts on every call; the
+        output layers stay fp32. In place, for a head that is done training."""
+        self.to(device)
         for name, layer in self.named_children():
             if name not in ("fcc", "fc3"):
-                layer.to(dtype)
+                layer.to(autocast_dtype(device))
         return self.eval()
 
     def predict_map(self, features_bchw: torch.Tensor) -> torch.Tensor:

@@ -26,7 +26,7 @@ from scrpriors.nets.encoder import for_inference, load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.output_paths import check_new_folder
 from scrpriors.resumable import WorkFolder
-from scrpriors.runtime import autocast_dtype, resolve_device
+from scrpriors.runtime import resolve_device
 from scrpriors.sfm.config import ACE0_PRIOR_WEIGHTS, ReconstructConfig
 from scrpriors.sfm.features import MEASURED, FeatureCache, build_feature_cache
 from scrpriors.sfm.inputs import ReconstructionInput
@@ -267,7 +267,7 @@ def reconstruct(
     _check(inputs, config, prior, out)
     device = resolve_device(config.device)
     encoder, identity = load_encoder(config.encoder)
-    encoder = for_inference(encoder.to(device), autocast_dtype(device))  # frozen: it only predicts
+    encoder = for_inference(encoder, device)  # frozen: it only predicts
     work = WorkFolder(out, _fingerprint(inputs, config, identity.sha256))
     start = time.perf_counter()
     cache = build_feature_cache(inputs, encoder, MappingConfig(), config.augmented_passes,
