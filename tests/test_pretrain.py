@@ -55,8 +55,10 @@ def test_room_matches_see_the_same_surface_point(tiny_room):
     assert len(pair.cells_a) >= 0.125 * len(pair.coords_a) and pair.scene == 0
 
 
-def test_photo_matches_show_the_same_photo_point():
-    pair = photo_pair(np.random.default_rng(3), (120, 160))
+@pytest.mark.parametrize("given", [False, True], ids=["scikit-image", "given"])
+def test_photo_matches_show_the_same_photo_point(given):
+    smooth = np.random.default_rng(1).random((40, 50, 3)).astype(np.float32).repeat(8, 0).repeat(8, 1)
+    pair = photo_pair(np.random.default_rng(3), (120, 160), smooth if given else None)
     pixels_a = np.stack([pair.cells_a % 20, pair.cells_a // 20], 1) * 8 + 4
     a = pair.gray_a[pixels_a[:, 1], pixels_a[:, 0]]
     u, v = np.round(pair.pixels_b).astype(int).T
@@ -79,13 +81,17 @@ def test_descriptor_loss_and_precision_reward_true_matches():
     assert match_precision(features, features, cells, shifted) < 0.2
 
 
+def _options(config: PretrainConfig) -> list[str]:
+    """The command-line options that give `config`."""
+    given = {f.name: getattr(config, f.name) for f in fields(config) if getattr(config, f.name) != f.default}
+    return [item for name, value in given.items() for item in (f"--{name.replace('_', '-')}", str(value))]
+
+
 def test_pretraining_resumes_to_the_same_weights_and_cli_writes_loadable_weights(tmp_path):
     device = torch.device("cpu")
     straight = pretrain_encoder(tmp_path / "straight", TINY, device)
     pretrain_encoder(tmp_path / "resumed", replace(TINY, max_minutes=0.0), device)
-    given = {f.name: getattr(TINY, f.name) for f in fields(TINY) if getattr(TINY, f.name) != f.default}
-    options = [item for name, value in given.items() for item in (f"--{name.replace('_', '-')}", str(value))]
-    assert main(["pretrain-encoder", "--out", str(tmp_path / "resumed"), *options]) == 0
+    assert main(["pretrain-encoder", "--out", str(tmp_path / "resumed"), *_options(TINY)]) == 0
     first = torch.load(straight.weights, weights_only=True)
     second = torch.load(tmp_path / "resumed" / "encoder.pt", weights_only=True)
     assert first.keys() == second.keys()
@@ -100,6 +106,31 @@ def test_pretraining_resumes_to_the_same_weights_and_cli_writes_loadable_weights
     assert identity.sha256 and encoder(torch.zeros(1, 1, 32, 32)).shape == (1, 512, 4, 4)
     with pytest.raises(ValueError, match="checkpoint.pt.*frames_per_room"):
         pretrain_encoder(tmp_path / "resumed", replace(TINY, frames_per_room=13), device)
+
+
+def test_a_fine_tune_starts_from_the_given_weights_and_keeps_their_record(tmp_path):
+    device = torch.device("cpu")
+    parent = pretrain_encoder(tmp_path / "parent", TINY, device)
+    # New rooms, and an update too small to change fp16 weights.
+    still = replace(TINY, first_seed=1100, steps=1, lr=1e-12, head_lr=1e-12)
+    fine_tune = ["pretrain-encoder", "--out", str(tmp_path / "child"), "--init-encoder", str(parent.weights)]
+    assert main([*fine_tune, *_options(still)]) == 0
+    child = pretrain_encoder(tmp_path / "child", replace(still, init_encoder=str(parent.weights)), device)
+    scratch = pretrain_encoder(tmp_path / "scratch", still, device)
+    weights = {run: torch.load(run.weights, weights_only=True) for run in (parent, child, scratch)}
+    assert all(torch.equal(weights[parent][k], weights[child][k]) for k in weights[parent])
+    assert not all(torch.equal(weights[parent][k], weights[scratch][k]) for k in weights[parent])
+    record = json.loads(child.record.read_text())
+    origin = record["initialised_from"]
+    assert record["data"]["room_seeds"] == [1100, 1100] and record["runs"][0]["command"].count("--init-encoder") == 1
+    assert origin["sha256"] == parent.encoder_sha256 and origin["record"]["runs"][0]["to_step"] == 3
+    with pytest.raises(ValueError, match="checkpoint.pt.*init_encoder"):
+        pretrain_encoder(tmp_path / "child", replace(still, steps=2), device)
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        pretrain_encoder(tmp_path / "bad", replace(TINY, init_encoder=str(tmp_path / "missing.pt")), device)
+    assert not (tmp_path / "bad" / "views").exists()
+    with pytest.raises(FileNotFoundError, match="--init-encoder dense-sift"):
+        pretrain_encoder(tmp_path / "bad", replace(TINY, init_encoder="dense-sift"), device)
 
 
 def test_image_sizes_off_the_feature_grid_are_refused(tmp_path):

@@ -11,6 +11,11 @@ from scrpriors.settings import check_order, check_settings, setting
 class PretrainConfig:
     """How `pretrain-encoder` renders its data and trains."""
 
+    init_encoder: str | None = setting(
+        None,
+        "start the encoder from these weights ('scrpriors' for the shipped ones, or an encoder.pt) instead of "
+        "He initialisation; the heads start afresh",
+    )
     rooms: int = setting(64, "procedural training rooms, each with its own regression head", minimum=0)
     scenes: tuple[str, ...] = setting(
         (), "real RGB-D scans with poses (folders in any layout `map` reads), each with its own regression head"

@@ -135,11 +135,13 @@ def _warp(photo_hw: np.ndarray, to_photo: np.ndarray, size: tuple[int, int]) -> 
     return cv2.warpPerspective(photo_hw, to_photo, size[::-1], flags=flags, borderMode=cv2.BORDER_REFLECT)
 
 
-def photo_pair(rng: np.random.Generator, size: tuple[int, int]) -> Pair:
-    """Two homography-warped views of a scikit-image photograph."""
+def photo_pair(rng: np.random.Generator, size: tuple[int, int], photo_rgb: np.ndarray | None = None) -> Pair:
+    """Two homography-warped views of `photo_rgb` ((H, W, 3) float32 RGB in [0, 1]), or of a
+    scikit-image photograph drawn at random."""
     height, width = size
     for _ in range(MAX_DRAWS):
-        photo = cv2.cvtColor(sample_photo(str(rng.choice(PHOTOS))), cv2.COLOR_RGB2GRAY)
+        rgb = sample_photo(str(rng.choice(PHOTOS))) if photo_rgb is None else photo_rgb
+        photo = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         to_photo_a, view = _random_view(photo.shape, size, rng)
         to_photo_b, _ = _random_view(photo.shape, size, rng, around=view)
         pixels_a = feature_pixels(height, width)

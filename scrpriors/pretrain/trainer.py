@@ -19,7 +19,15 @@ from tqdm import tqdm
 from scrpriors.atomic import write_atomically, write_text_atomically
 from scrpriors.data.loader import SEVEN_SCENES_LAYOUTS, detect_layout
 from scrpriors.data.synthetic.textures import PHOTOS
-from scrpriors.nets.encoder import OUTPUT_STRIDE, Encoder, random_encoder, weights_digest
+from scrpriors.nets.encoder import (
+    OUTPUT_STRIDE,
+    SHIPPED,
+    SHIPPED_WEIGHTS,
+    Encoder,
+    load_encoder,
+    random_encoder,
+    weights_digest,
+)
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import normalise
 from scrpriors.output_paths import check_output_file
@@ -52,8 +60,10 @@ DATA_SETTINGS = (
     "height",
     "scenes",
     "scene_frames",
+    "init_encoder",
 )
-"""Settings that define the training data; a run resumes only with the same values."""
+"""Settings that define the training data and the starting weights; a run resumes only with
+the same values."""
 
 
 @dataclass(frozen=True)
@@ -72,11 +82,20 @@ class PretrainResult:
 class _Run:
     """The encoder, the heads and their optimizer, saved and restored together."""
 
-    def __init__(self, scenes: list[SceneViews], config: PretrainConfig, processes: Processes) -> None:
+    def __init__(
+        self,
+        scenes: list[SceneViews],
+        config: PretrainConfig,
+        processes: Processes,
+        initial: tuple[Encoder | None, dict | None],
+    ) -> None:
         self.config = config
         self.processes = processes
+        initial_encoder, origin = initial
+        self.origin = origin
+        """Where a fine-tune's starting weights came from (None from He initialisation)."""
         torch.manual_seed(config.seed)  # the heads' initialisation, the same on every process
-        self.encoder: Encoder = random_encoder(config.seed).train()
+        self.encoder: Encoder = (random_encoder(config.seed) if initial_encoder is None else initial_encoder).train()
         self.heads = nn.ModuleList(Head(torch.from_numpy(scene.centre).float()) for scene in scenes)
         self.optimizer = torch.optim.AdamW(
             [
@@ -116,6 +135,7 @@ class _Run:
             "heads": self.heads.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "rng_by_rank": rng_by_rank,
+            "origin": self.origin,
             "data": {name: _plain(getattr(self.config, name)) for name in DATA_SETTINGS},
         }
 
@@ -138,6 +158,7 @@ class _Run:
         self.optimizer.load_state_dict(state["optimizer"])
         self.step, self.seconds, self.history = state["step"], state["seconds"], state["history"]
         self.sessions = state["sessions"]
+        self.origin = state.get("origin")  # as it was when the run began, even if that file has changed since
         rng = state["rng_by_rank"][self.processes.rank]
         self.rng.bit_generator.state = rng["numpy_rng"]
         restore_torch_rng(rng)
@@ -244,6 +265,23 @@ def _new_session(run: _Run, config: PretrainConfig, device: torch.device, argume
     }
 
 
+def _initial_encoder(config: PretrainConfig) -> tuple[Encoder | None, dict | None]:
+    """The weights a fine-tune starts from, with where they came from (the record written
+    beside them, so that the chain of runs behind the final weights stays complete)."""
+    if config.init_encoder is None:
+        return None, None
+    path = SHIPPED_WEIGHTS if config.init_encoder == SHIPPED else Path(config.init_encoder)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"--init-encoder {config.init_encoder}: no such file; pass scrpriors (the shipped weights) or an "
+            "encoder.pt written by pretrain-encoder"
+        )
+    encoder, identity = load_encoder(config.init_encoder)
+    record_path = path.with_suffix(".json")
+    record = json.loads(record_path.read_text()) if record_path.is_file() else None
+    return encoder, {"source": identity.source, "sha256": identity.sha256, "record": record}
+
+
 def _record(run: _Run, scenes: list[SceneViews], config: PretrainConfig) -> dict:
     scans = [
         {"folder": scene.name, "layout": detect_layout(Path(scene.name)), "views": len(scene.gray)}
@@ -268,6 +306,7 @@ def _record(run: _Run, scenes: list[SceneViews], config: PretrainConfig) -> dict
         "validation": run.history[-1] if run.history else None,
         "validation_at_start": run.history[0] if run.history else None,
         "runs": run.sessions,
+        "initialised_from": run.origin,
     }
 
 
@@ -300,9 +339,10 @@ def pretrain_encoder(
             f"--width and --height must be multiples of {OUTPUT_STRIDE}, not {config.width}x{config.height}"
         )
     scan_frames = select_scan_frames(config.scenes, config)
+    initial = _initial_encoder(config)
     processes, device = distributed.join(device)
     try:
-        return _train(out, config, device, processes, scan_frames, arguments)
+        return _train(out, config, device, processes, scan_frames, initial, arguments)
     finally:
         distributed.leave(processes)
 
@@ -313,6 +353,7 @@ def _train(
     device: torch.device,
     processes: Processes,
     scan_frames: dict,
+    initial: tuple[Encoder | None, dict | None],
     arguments: list[str] | None,
 ) -> PretrainResult:
     seeds = list(range(config.first_seed, config.first_seed + config.rooms))
@@ -327,7 +368,7 @@ def _train(
         distributed.barrier(processes)
     room_range, scan_range = range(len(rooms)), range(len(rooms), len(scenes))
     validation = _validation_pairs(held_out, config)
-    run = _Run(scenes, config, processes)
+    run = _Run(scenes, config, processes, initial)
     # On the device before restoring, so that the optimizer's saved moments follow the
     # parameters there, whichever device the checkpoint was written on.
     run.encoder.to(device, memory_format=torch.channels_last)
