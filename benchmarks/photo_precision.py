@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from scrpriors.data.images import read_rgb
 from scrpriors.data.synthetic.textures import PHOTOS, sample_photo
 from scrpriors.nets.encoder import load_encoder
 from scrpriors.nets.image_input import normalise
@@ -32,9 +33,10 @@ SHORT_SIDE = 512
 
 def _read_photo(path: Path) -> np.ndarray:
     """(H, W, 3) float32 RGB in [0, 1], short side SHORT_SIDE."""
-    if not path.is_file():
-        raise SystemExit(f"{path}: photograph not found")
-    image = Image.open(path).convert("RGB")
+    try:
+        image = Image.fromarray(read_rgb(path))
+    except FileNotFoundError as error:
+        raise SystemExit(str(error)) from error
     scale = SHORT_SIDE / min(image.size)
     image = image.resize((round(image.width * scale), round(image.height * scale)), Image.LANCZOS)
     return np.asarray(image, np.float32) / 255.0
