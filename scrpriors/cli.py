@@ -42,6 +42,14 @@ def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> N
         help="frame selection: all, every:K[:OFFSET], blocks:N:even|odd, range:START:STOP (default: all)",
     )
     parser.add_argument("--layout", default="auto", choices=LAYOUTS, help="folder layout (default: auto-detect)")
+    parser.add_argument(
+        "--pose-list",
+        type=Path,
+        metavar="FILE",
+        help="replace the frames' poses (and focal lengths) with FILE's lines 'NAME qw qx qy qz tx ty tz [f]', "
+        "world-to-camera: the 7-Scenes / 12-Scenes SfM pseudo ground truth, e.g. redkitchen_train.txt "
+        "(default: the folder's poses)",
+    )
 
 
 def _add_device_option(parser: argparse.ArgumentParser) -> None:
@@ -63,7 +71,7 @@ def _add_preset_and_config(
 
 
 def _scene(args: argparse.Namespace, folder: Path) -> Scene:
-    return load_scene(folder, split=args.split, frames=args.frames, layout=args.layout)
+    return load_scene(folder, split=args.split, frames=args.frames, layout=args.layout, pose_list=args.pose_list)
 
 
 def _build_parser() -> argparse.ArgumentParser:

@@ -126,6 +126,15 @@ def quaternion_to_rotation(quaternion: np.ndarray) -> np.ndarray:
     )
 
 
+def cam_to_world_from_world_to_cam_fields(fields_7: np.ndarray) -> np.ndarray:
+    """Camera-to-world 4x4 of the numbers `qw qx qy qz tx ty tz` of a world-to-camera pose,
+    as COLMAP, ACE and the 7-Scenes pseudo ground truth write them."""
+    world_to_cam = np.eye(4)
+    world_to_cam[:3, :3] = quaternion_to_rotation(fields_7[:4])
+    world_to_cam[:3, 3] = fields_7[4:7]
+    return invert_pose(world_to_cam)
+
+
 def rotation_about_z(angle_rad: float) -> np.ndarray:
     """4x4 rotation about the camera's optical axis."""
     c, s = np.cos(angle_rad), np.sin(angle_rad)

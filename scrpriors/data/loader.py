@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 
 from scrpriors.data import ace_format, image_folder, scannet, seven_scenes
+from scrpriors.data.pose_list import apply_pose_list
 from scrpriors.data.scene import DatasetError, Scene
 
 logger = logging.getLogger(__name__)
@@ -104,15 +105,24 @@ def _check_consistent(scene: Scene) -> None:
         )
 
 
-def load_scene(folder: str | Path, split: str = "train", frames: str = "all", layout: str = "auto") -> Scene:
+def load_scene(
+    folder: str | Path,
+    split: str = "train",
+    frames: str = "all",
+    layout: str = "auto",
+    pose_list: str | Path | None = None,
+) -> Scene:
     """Read the frames of a scene folder in any supported layout.
 
     `split` chooses the 7-Scenes sequences ('train' or 'test'); `frames` selects among the
-    frames in sorted order (see `select_frames`).
+    frames in sorted order (see `select_frames`); `pose_list` replaces the selected frames'
+    poses (see `pose_list.apply_pose_list`), as the 7-Scenes pseudo ground truth does.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetError(f"{folder}: no such folder")
+    if pose_list is not None and not Path(pose_list).is_file():
+        raise DatasetError(f"{pose_list}: pose list not found")
     if layout not in LAYOUTS:
         raise DatasetError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
     if layout == "auto":
@@ -133,4 +143,5 @@ def load_scene(folder: str | Path, split: str = "train", frames: str = "all", la
     indices = select_frames(len(scene), frames)
     if not indices:
         raise DatasetError(f"{folder}: frame selection {frames!r} leaves no frames of {len(scene)}")
-    return scene.subset(indices)
+    scene = scene.subset(indices)
+    return scene if pose_list is None else apply_pose_list(scene, Path(pose_list))

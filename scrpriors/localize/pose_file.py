@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from scrpriors.atomic import write_text_atomically
-from scrpriors.geometry import invert_pose, quaternion_to_rotation, rotation_to_quaternion
+from scrpriors.geometry import cam_to_world_from_world_to_cam_fields, invert_pose, rotation_to_quaternion
 
 
 def pose_line(
@@ -38,8 +38,5 @@ def read_pose_file(path: Path) -> dict[str, tuple[np.ndarray, int]]:
             continue
         if len(parts) != 11:
             raise ValueError(f"{path}:{number}: expected 11 fields (name, 7 pose values, 2 errors, inliers)")
-        world_to_cam = np.eye(4)
-        world_to_cam[:3, :3] = quaternion_to_rotation(np.array(parts[1:5], dtype=float))
-        world_to_cam[:3, 3] = np.array(parts[5:8], dtype=float)
-        poses[parts[0]] = (invert_pose(world_to_cam), int(parts[10]))
+        poses[parts[0]] = (cam_to_world_from_world_to_cam_fields(np.array(parts[1:8], dtype=float)), int(parts[10]))
     return poses

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from scrpriors.atomic import write_text_atomically
-from scrpriors.geometry import invert_pose, quaternion_to_rotation
+from scrpriors.geometry import cam_to_world_from_world_to_cam_fields
 from scrpriors.localize.pose_file import world_to_cam_fields
 
 
@@ -54,9 +54,8 @@ def read_poses_file(path: Path) -> list[PoseEntry]:
             raise ValueError(f"{path}:{number}: {error}") from error
         if not np.all(np.isfinite(values[:7])):
             raise ValueError(f"{path}:{number}: the pose of {parts[0]} is not finite")
-        world_to_cam = np.eye(4)
-        world_to_cam[:3, :3] = quaternion_to_rotation(values[:4])
-        world_to_cam[:3, 3] = values[4:7]
         focal = values[7] if len(parts) == 10 else float("nan")
-        entries.append(PoseEntry(parts[0], invert_pose(world_to_cam), float(focal), int(values[-1])))
+        entries.append(
+            PoseEntry(parts[0], cam_to_world_from_world_to_cam_fields(values[:7]), float(focal), int(values[-1]))
+        )
     return entries
