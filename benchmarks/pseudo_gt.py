@@ -18,11 +18,18 @@ pseudo ground truth for the split's 1000 images and rescores against it:
 3. It prints how far the two ground truths lie apart, writes OUT/mapping and OUT/query with
    the SfM poses (images, depth and calibration linked to the b100 split's files), and
    scores each --poses file (queries of the b100 split) against both.
+4. With --reference, a pose list of the official SfM pseudo ground truth
+   (`redkitchen_train.txt` of Brachmann et al., or an excerpt of it; b100's 1000 frames are
+   frames 0-999 of its `seq-01`), it also scores both ground truths and each --poses file
+   against the frames that list holds. Each is moved into the reference's frame by a
+   similarity fitted on those frames' poses (ground truth to ground truth; the pose files
+   go with the SfM pseudo ground truth's, whose frame they share).
 
 --split is the b100 split that benchmarks/redkitchen.py writes on its first run.
 
     python benchmarks/pseudo_gt.py [--split runs/redkitchen-b100] [--out runs/redkitchen-b100-sfm]
         [--poses runs/redkitchen-b100/none.scrpriors.10000.poselib.poses.txt ...]
+        [--reference redkitchen_train.txt [--sequence seq-01]]
 
 Then `python benchmarks/redkitchen.py --out runs/redkitchen-b100-sfm --priors none` maps with
 the SfM poses and scores against them: ACE's protocol.
@@ -40,8 +47,9 @@ import numpy as np
 
 from scrpriors.data import load_scene
 from scrpriors.data.ace_format import write_frame_geometry
+from scrpriors.data.pose_list import read_pose_list
 from scrpriors.data.scene import DatasetError, Frame
-from scrpriors.eval.alignment import robust_similarity
+from scrpriors.eval.alignment import Similarity, robust_similarity
 from scrpriors.eval.metrics import AccuracySummary, summarise
 from scrpriors.geometry import pose_errors, rotation_angle_deg
 from scrpriors.localize.pose_file import read_pose_file
@@ -133,15 +141,56 @@ def run_colmap(frames: dict[str, Frame], truth: dict[str, np.ndarray], out: Path
     return posed
 
 
-def align_to_truth(posed: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    names = sorted(posed)
-    target = np.stack([truth[n] for n in names])
+def fit_similarity(posed: dict[str, np.ndarray], target: dict[str, np.ndarray]) -> Similarity:
+    """The similarity taking `posed` onto `target` over the frames both hold."""
+    names = sorted(set(posed) & set(target))
+    target_poses = np.stack([target[n] for n in names])
     sfm = np.stack([posed[n] for n in names])
     similarity, inliers = robust_similarity(
-        sfm[:, :3, 3], target[:, :3, 3], 0.1, source_axes=sfm[:, :3, :3], target_axes=target[:, :3, :3]
+        sfm[:, :3, 3], target_poses[:, :3, 3], 0.1, source_axes=sfm[:, :3, :3], target_axes=target_poses[:, :3, :3]
     )
     print(f"similarity: scale {similarity.scale:.4f}, {inliers.sum()} of {len(names)} centres within 10 cm")
-    return {n: similarity.apply_pose(posed[n]) for n in names}
+    return similarity
+
+
+def align_to_truth(posed: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    similarity = fit_similarity(posed, truth)
+    return {n: similarity.apply_pose(pose) for n, pose in posed.items()}
+
+
+def read_reference(path: Path, sequence: str, frames: dict[str, Frame]) -> dict[str, np.ndarray]:
+    """b100 name -> the reference's pose, for the frames of `sequence` that the list holds."""
+    by_number = {_frame_number(name): name for name in frames}
+    reference = {}
+    for key, listed in read_pose_list(path).items():
+        match = re.fullmatch(rf"{re.escape(sequence)}-frame-(\d+)\.color", key)
+        if match and int(match.group(1)) in by_number:
+            reference[by_number[int(match.group(1))]] = listed.cam_to_world
+    return reference
+
+
+def score_against_reference(
+    reference: dict[str, np.ndarray],
+    pseudo: dict[str, np.ndarray],
+    truth: dict[str, np.ndarray],
+    pose_files: list[Path],
+) -> None:
+    print(f"\nAgainst the reference pseudo ground truth ({len(reference)} frames)")
+    to_reference = fit_similarity(pseudo, reference)
+    candidates = {
+        "SfM pseudo ground truth": {n: to_reference.apply_pose(p) for n, p in pseudo.items()},
+        "dataset's poses": align_to_truth(truth, reference),
+    }
+    print(HEADER)
+    for label, poses in candidates.items():
+        for part in SPLITS:
+            subset = {n: pose for n, pose in reference.items() if n.startswith(part)}
+            if subset:
+                print(_row(f"{label}, {part} images", _summary(poses, subset)))
+    queries = {n: pose for n, pose in reference.items() if n.startswith("query")}
+    for path in pose_files:
+        estimates = {f"query/{name}": to_reference.apply_pose(pose) for name, (pose, _) in read_pose_file(path).items()}
+        print(_row(f"{path.name} vs reference", _summary(estimates, queries)))
 
 
 def _summary(estimates: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> AccuracySummary:
@@ -208,11 +257,24 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/redkitchen-b100-sfm"))
     parser.add_argument("--neighbours", type=int, default=5, help="pairs with this many nearest images in space")
     parser.add_argument("--poses", type=Path, nargs="*", default=[], help="query pose files to score against both")
+    parser.add_argument(
+        "--reference", type=Path, help="a pose list of the official SfM pseudo ground truth, e.g. redkitchen_train.txt"
+    )
+    parser.add_argument("--sequence", default="seq-01", help="the reference's sequence that b100's frames come from")
     args = parser.parse_args()
     try:
         frames = _frames(args.split)
     except DatasetError as error:
         parser.error(f"--split: {error} (benchmarks/redkitchen.py writes the b100 split on its first run)")
+    reference = {}
+    if args.reference is not None:
+        try:
+            reference = read_reference(args.reference, args.sequence, frames)
+        except DatasetError as error:
+            parser.error(f"--reference: {error}")
+        if len(reference) < 3:
+            found = f"{len(reference)} of b100's frames ({args.sequence})"
+            parser.error(f"--reference: {args.reference} holds {found}; at least 3 are needed")
     truth = {name: frame.cam_to_world for name, frame in frames.items()}
     posed = run_colmap(frames, truth, args.out / "colmap", args.neighbours)
     pseudo = align_to_truth(posed, truth)
@@ -229,6 +291,8 @@ def main() -> None:
         queries = {n: t for n, t in truth.items() if n.startswith("query")}
         print(_row(f"{path.name} vs dataset", _summary(estimates, queries)))
         print(_row(f"{path.name} vs SfM", _summary(estimates, {n: pseudo[n] for n in queries if n in pseudo})))
+    if reference:
+        score_against_reference(reference, pseudo, truth, args.poses)
 
 
 if __name__ == "__main__":
