@@ -6,7 +6,7 @@ import pytest
 
 from scrpriors.cli import main
 from scrpriors.data.loader import load_scene
-from scrpriors.data.pose_list import apply_pose_list
+from scrpriors.data.pose_list import apply_pose_list, read_pose_list
 from scrpriors.data.scene import DatasetError
 from scrpriors.geometry import quaternion_to_rotation
 from scrpriors.localize.pose_file import world_to_cam_fields
@@ -60,7 +60,7 @@ def test_pose_list_names_match_ace_split_names(stairs, tmp_path):
     poses = _random_poses(len(original), seed=1)
     pose_list = _write_list(tmp_path / "list.txt", _pgt_names(original), poses, [None] * len(original))
     ace_named = replace(original, frames=tuple(replace(f, name=f.name.replace("/", "-")) for f in original.frames))
-    scene = apply_pose_list(ace_named, pose_list)
+    scene = apply_pose_list(ace_named, read_pose_list(pose_list), pose_list)
     for frame, pose in zip(scene.frames, poses, strict=True):
         np.testing.assert_allclose(frame.cam_to_world, pose, atol=1e-5)
 

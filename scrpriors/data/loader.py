@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 
 from scrpriors.data import ace_format, image_folder, scannet, seven_scenes
-from scrpriors.data.pose_list import apply_pose_list
+from scrpriors.data.pose_list import apply_pose_list, read_pose_list
 from scrpriors.data.scene import DatasetError, Scene
 
 logger = logging.getLogger(__name__)
@@ -116,13 +116,13 @@ def load_scene(
 
     `split` chooses the 7-Scenes sequences ('train' or 'test'); `frames` selects among the
     frames in sorted order (see `select_frames`); `pose_list` replaces the selected frames'
-    poses (see `pose_list.apply_pose_list`), as the 7-Scenes pseudo ground truth does.
+    poses (see `pose_list.apply_pose_list`), as the 7-Scenes pseudo ground truth does. The
+    list is read first, so that a bad line stops before the folder is read.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetError(f"{folder}: no such folder")
-    if pose_list is not None and not Path(pose_list).is_file():
-        raise DatasetError(f"{pose_list}: pose list not found")
+    listed = None if pose_list is None else read_pose_list(Path(pose_list))
     if layout not in LAYOUTS:
         raise DatasetError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
     if layout == "auto":
@@ -144,4 +144,4 @@ def load_scene(
     if not indices:
         raise DatasetError(f"{folder}: frame selection {frames!r} leaves no frames of {len(scene)}")
     scene = scene.subset(indices)
-    return scene if pose_list is None else apply_pose_list(scene, Path(pose_list))
+    return scene if listed is None else apply_pose_list(scene, listed, Path(pose_list))

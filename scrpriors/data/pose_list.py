@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scrpriors.data.scene import DatasetError, Scene
+from scrpriors.data.scene import DatasetError, Frame, Scene
 from scrpriors.geometry import Intrinsics, cam_to_world_from_world_to_cam_fields
 
 QUATERNION_NORM_TOLERANCE = 1e-3
@@ -89,26 +89,23 @@ def _with_focal(intrinsics: Intrinsics, focal: float | None) -> Intrinsics:
     return intrinsics if focal is None else replace(intrinsics, fx=focal, fy=focal)
 
 
-def apply_pose_list(scene: Scene, path: Path) -> Scene:
-    """The scene with every frame's pose (and focal length, where listed) from the list file.
+def apply_pose_list(scene: Scene, poses: dict[str, ListedPose], source: Path) -> Scene:
+    """The scene with every frame's pose (and focal length, where listed) from `poses`,
+    read by `read_pose_list` from `source`.
 
     Every frame must be listed; the file may list more (a whole split for a frame selection).
     """
-    poses = read_pose_list(path)
     missing = [frame.name for frame in scene.frames if _key(frame.name) not in poses]
     if missing:
         listed = next(iter(poses))
         raise DatasetError(
-            f"{path}: no pose for {len(missing)} of the {len(scene)} frames of {scene.root}, "
+            f"{source}: no pose for {len(missing)} of the {len(scene)} frames of {scene.root}, "
             f"e.g. {missing[0]} (the file lists names such as {listed}); "
             "give the pose list of this scene and split"
         )
-    frames = tuple(
-        replace(
-            frame,
-            cam_to_world=poses[_key(frame.name)].cam_to_world,
-            intrinsics=_with_focal(frame.intrinsics, poses[_key(frame.name)].focal),
-        )
-        for frame in scene.frames
-    )
-    return replace(scene, frames=frames)
+
+    def with_listed_pose(frame: Frame) -> Frame:
+        listed = poses[_key(frame.name)]
+        return replace(frame, cam_to_world=listed.cam_to_world, intrinsics=_with_focal(frame.intrinsics, listed.focal))
+
+    return replace(scene, frames=tuple(with_listed_pose(frame) for frame in scene.frames))
