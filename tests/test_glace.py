@@ -18,6 +18,7 @@ from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.encoder import EncoderIdentity
 from scrpriors.nets.global_input import head_input
 from scrpriors.nets.head import GLACE_WIDTH, Head, decode_positions
+from scrpriors.runtime import CPU_PRECISION_VARIABLE, inference_context
 
 SMALL = {"buffer_size": 16384, "batch_size": 2048, "iterations": 600}
 
@@ -89,8 +90,10 @@ def test_the_global_noise_is_applied_in_training_only():
     np.testing.assert_allclose(first, expected, rtol=0.03, atol=0.03)  # bf16 inference
 
 
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
 @pytest.mark.parametrize("width", [GLACE_WIDTH, 512])
-def test_one_images_descriptor_folded_into_the_first_layer_equals_the_concatenated_input(width):
+def test_one_images_descriptor_folded_into_the_first_layer_equals_the_concatenated_input(monkeypatch, width, precision):
+    monkeypatch.setenv(CPU_PRECISION_VARIABLE, precision)
     torch.manual_seed(0)
     head = Head(torch.randn(4, 3), 1, in_channels=768, width=width).eval()  # 512: the skip is a layer too
     local_nc = torch.randn(50, 512)
@@ -98,12 +101,13 @@ def test_one_images_descriptor_folded_into_the_first_layer_equals_the_concatenat
     with torch.no_grad():
         concatenated = head(torch.cat([global_d.expand(50, -1), local_nc], 1))
         torch.testing.assert_close(head(local_nc, global_d), concatenated)
-        # The inference copy (bf16 hidden layers) stays within bf16's error of the fp32 head.
-        head.for_inference(torch.device("cpu"))
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            folded_bf16 = head(local_nc.bfloat16(), global_d)
-    assert folded_bf16.dtype == torch.float32 and head.fc3.weight.dtype == torch.float32
-    torch.testing.assert_close(folded_bf16, concatenated, rtol=0.05, atol=0.02)
+    # The inference copy (hidden layers in the CPU's compute type) stays within its error of the fp32 head.
+    head.for_inference(torch.device("cpu"))
+    with inference_context(torch.device("cpu")):
+        folded = head(local_nc, global_d)
+    assert folded.dtype == torch.float32 and head.fc3.weight.dtype == torch.float32
+    tolerance = {"bf16": (0.05, 0.02), "fp32": (1e-4, 1e-4)}[precision]
+    torch.testing.assert_close(folded, concatenated, rtol=tolerance[0], atol=tolerance[1])
 
 
 def test_training_batches_carry_noisy_descriptors_that_a_resumed_run_redraws():

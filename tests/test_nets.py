@@ -1,9 +1,11 @@
+import pytest
 import torch
 from torch import nn
 
 from scrpriors.mapfile import load_map, save_map
 from scrpriors.nets.encoder import Encoder, load_encoder
 from scrpriors.nets.head import Head
+from scrpriors.runtime import CPU_PRECISION_VARIABLE, CPU_PRECISIONS, inference_context
 
 OFFICIAL_ENCODER_SHAPES = {
     "conv1": (32, 1, 3, 3),
@@ -85,16 +87,20 @@ def test_official_head_state_dict_loads_and_matches_conv_forward():
         )
 
 
-def test_the_inference_copy_of_a_head_predicts_what_the_trained_head_does():
+@pytest.mark.parametrize("precision", ["bf16", "fp32"])
+def test_the_inference_copy_of_a_head_predicts_what_the_trained_head_does(monkeypatch, precision):
+    monkeypatch.setenv(CPU_PRECISION_VARIABLE, precision)
     state = official_head_state()
     features = torch.randn(1, 512, 6, 8)
     with torch.no_grad():
         expected = conv_head_reference(state, features)
-        head = Head.from_state_dict(state).for_inference(torch.device("cpu"))  # fused bf16 layers on the CPU
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            predicted = head.predict_map(features.bfloat16())
+    head = Head.from_state_dict(state).for_inference(torch.device("cpu"))  # bf16: fused layers where native
+    assert head.fc1.weight.dtype == CPU_PRECISIONS[precision] and head.fc3.weight.dtype == torch.float32
+    with inference_context(torch.device("cpu")):
+        predicted = head.predict_map(features)
     assert predicted.dtype == torch.float32
-    torch.testing.assert_close(predicted, expected, atol=0.02, rtol=0.02)
+    tolerance = 0.02 if precision == "bf16" else 1e-4
+    torch.testing.assert_close(predicted, expected, atol=tolerance, rtol=tolerance)
 
 
 def test_map_file_round_trip_and_bare_ace_head(tmp_path):
