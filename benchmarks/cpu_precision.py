@@ -3,7 +3,7 @@
     python benchmarks/cpu_precision.py [--repeats 5]
 
 Times, with SCRPRIORS_CPU_PRECISION set to each of bf16 and fp32 in turn: the encoder on
-one 480x640 image as `localize` runs it (inference copy, fused layers where bf16), one
+one 480x640 image as `localize` runs it (inference copy; fused layers where bf16 is native), one
 mapping iteration (ACE's head on a 5,120-feature batch, forward, backward, AdamW step) and
 one pre-training step's networks (the encoder forward and backward on six 240x320 views).
 Prints the CPU's features, which type `auto` picks here, and the median ms of each.

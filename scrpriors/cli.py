@@ -23,6 +23,7 @@ from scrpriors.mapping.priors import PRIORS
 from scrpriors.output_paths import check_output_file
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.priors.diffusion_training import DiffusionTrainConfig
+from scrpriors.runtime import cpu_compute_dtype
 from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
 from scrpriors.sfm.config import ReconstructConfig
 
@@ -477,6 +478,7 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
     try:
+        cpu_compute_dtype()  # a bad SCRPRIORS_CPU_PRECISION stops here, before any work
         args.run(args)
     except (OSError, ValueError, RuntimeError) as error:
         print(f"scrpriors: error: {error}", file=sys.stderr)

@@ -45,3 +45,12 @@ def test_bf16_asked_for_on_a_cpu_without_it_runs_the_plain_layers(monkeypatch):
         features = encoder(image).float()
     assert torch.isfinite(features).all()
     assert (features - expected).abs().mean() < 0.05 * expected.abs().mean()
+
+
+def test_the_cli_refuses_a_bad_cpu_precision_before_any_work(monkeypatch, tmp_path, capsys):
+    from scrpriors.cli import main
+
+    monkeypatch.setenv(CPU_PRECISION_VARIABLE, "half")
+    assert main(["synth", str(tmp_path / "rooms"), "--scenes", "1"]) == 2
+    assert "SCRPRIORS_CPU_PRECISION='half' is not a CPU precision" in capsys.readouterr().err
+    assert not (tmp_path / "rooms").exists()
