@@ -6,7 +6,7 @@ Times, with SCRPRIORS_CPU_PRECISION set to each of bf16 and fp32 in turn: the en
 one 480x640 image as `localize` runs it (inference copy; fused layers where bf16 is native), one
 mapping iteration (ACE's head on a 5,120-feature batch, forward, backward, AdamW step) and
 one pre-training step's networks (the encoder forward and backward on six 240x320 views).
-Prints the CPU's features, which type `auto` picks here, and the median ms of each.
+Prints the CPU's vector unit, whether it has bf16 in hardware, which type `auto` picks here, and the median ms of each.
 """
 
 from __future__ import annotations
@@ -22,7 +22,14 @@ import torch
 
 from scrpriors.nets.encoder import Encoder, for_inference
 from scrpriors.nets.head import Head
-from scrpriors.runtime import CPU_PRECISION_VARIABLE, CPU_PRECISIONS, autocast, cpu_compute_dtype, inference_context
+from scrpriors.runtime import (
+    CPU_PRECISION_VARIABLE,
+    CPU_PRECISIONS,
+    autocast,
+    cpu_compute_dtype,
+    cpu_has_native_bf16,
+    inference_context,
+)
 
 CPU = torch.device("cpu")
 
@@ -89,11 +96,10 @@ def main() -> None:
     args = parser.parse_args()
     os.environ.pop(CPU_PRECISION_VARIABLE, None)
     auto = {dtype: name for name, dtype in CPU_PRECISIONS.items()}[cpu_compute_dtype()]
-    probes = ("_is_avx2_supported", "_is_avx512_supported", "_is_avx512_bf16_supported", "_is_amx_tile_supported")
-    found = [probe[4:-10] for probe in probes if getattr(torch.cpu, probe, lambda: False)()]
     print(
         f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, "
-        f"{date.today()}; CPU features: {', '.join(found) or 'none probed'}; auto picks {auto}\n"
+        f"{date.today()}; vector unit {torch.backends.cpu.get_cpu_capability()}, "
+        f"bf16 in hardware: {cpu_has_native_bf16()}; auto picks {auto}\n"
     )
     times = {}
     for name in CPU_PRECISIONS:
