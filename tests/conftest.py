@@ -16,6 +16,16 @@ def data_dir() -> Path:
     return DATA
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every test that reads ../shared/data is `slow`: the default run then does the same work
+    whether or not the data lies beside the clone, and its time does not grow with it (on a CPU
+    without bf16 in hardware the real-data tests take over an hour)."""
+    for item in items:
+        if "data_dir" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+
+
 TILTED_PLANE = (np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0]), -2.0)
 """(unit normal n, offset d) of the world plane n . X = d that ScanNet-style fixtures see."""
 

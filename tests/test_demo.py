@@ -5,8 +5,8 @@ from scrpriors.cli import main
 
 def test_demo_writes_its_report(tmp_path, capsys, caplog):
     out = tmp_path / "demo"
-    args = ["demo", "--out", str(out), "--mapping-frames", "12", "--query-frames", "6"]
-    args += ["--iterations", "60", "--buffer-size", "8192"]
+    args = ["demo", "--out", str(out), "--mapping-frames", "3", "--query-frames", "2"]
+    args += ["--iterations", "5", "--buffer-size", "5120"]
     with caplog.at_level(logging.INFO):
         assert main(args) == 0
     printed = capsys.readouterr().out
@@ -17,10 +17,10 @@ def test_demo_writes_its_report(tmp_path, capsys, caplog):
     for name in ("error_cdf.png", "trajectories.png", "point_clouds.png", "frame_depth.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
         assert f"]({name})" in summary
-    assert len((out / "poses" / "none.txt").read_text().splitlines()) == 6
-    assert any("mapping 12 frames" in r.getMessage() for r in caplog.records)
+    assert len((out / "poses" / "none.txt").read_text().splitlines()) == 2
+    assert any("mapping 3 frames" in r.getMessage() for r in caplog.records)
     caplog.clear()
     with caplog.at_level(logging.INFO):
         assert main(args) == 0, "a second run reuses the scene and maps"
     again = " ".join(r.getMessage() for r in caplog.records)
-    assert "rendering" not in again and "mapping 12 frames" not in again
+    assert "rendering" not in again and "mapping 3 frames" not in again

@@ -18,7 +18,6 @@ from scrpriors.sfm.config import config_from_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.poses_file import read_poses_file
 
-FRAMES = "range:0:30"
 SHORT = {
     "seed_candidates": 1,
     "seed_iterations": 1500,
@@ -37,13 +36,8 @@ SHORT = {
 @pytest.fixture(scope="module")
 def room(tmp_path_factory):
     folder = tmp_path_factory.mktemp("room") / "scene"
-    config = SynthConfig(mapping_frames=200, query_frames=0, points=1000, layout="rectangle", gaze="inward")
+    config = SynthConfig(mapping_frames=60, query_frames=0, points=1000, layout="rectangle", gaze="inward")
     return synthesize_scene(7, folder, config).mapping
-
-
-def _frames(room):
-    """30 consecutive frames, 1.8 m of the path: every one overlaps the seed's neighbours."""
-    return load_scene(room, frames=FRAMES)
 
 
 @pytest.fixture(scope="module")
@@ -86,13 +80,15 @@ def test_outputs_load_in_colmap_nerfstudio_and_localize(reconstruction, kitchen)
 
 
 def test_interrupted_run_resumes_at_its_round(room, tmp_path, monkeypatch):
-    config = config_from_preset("cpu", **{**SHORT, "seed_iterations": 60, "round_iterations": 60,
-                                          "warmup_iterations": 10, "cooldown_iterations": 20,
-                                          "final_iterations": 60, "final_pose_wait": 10,
-                                          "registration_confidence": 0, "max_rounds": 2})
+    # Only the bookkeeping of rounds is under test, so the run is as small as it can be: every
+    # image registers (confidence 0) and the networks train for a few small batches.
+    config = config_from_preset("cpu", **{**SHORT, "seed_iterations": 30, "round_iterations": 30,
+                                          "warmup_iterations": 5, "cooldown_iterations": 10,
+                                          "final_iterations": 30, "final_pose_wait": 5, "batch_size": 512,
+                                          "augmented_passes": 1, "registration_confidence": 0, "max_rounds": 2})
     monkeypatch.setattr(reconstruct_module, "STOP_PERCENT", 200)  # rounds stop at max_rounds only
     monkeypatch.setattr(reconstruct_module, "MIN_GAIN_PERCENT", -100)
-    inputs = prepare_input(_frames(room))
+    inputs = prepare_input(load_scene(room, frames="range:0:8"))
     real_round = reconstruct_module._mapping_round
     calls = []
 

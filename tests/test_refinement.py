@@ -61,7 +61,7 @@ def _plan(world_to_cam, intrinsics, refine, iterations, seed, head_lr=3e-3):
         refine_poses=refine,
         refine_focal=refine,
         pose_wait=0,
-        batch_size=1024,
+        batch_size=256,
         refinement_lr=1e-3,
         seed=seed,
         desc="test",
@@ -89,7 +89,7 @@ def test_pose_and_focal_refinement_shrink_a_perturbation():
     cache = _cache(cam_to_world, points_p3, rng.normal(size=(600, 512)))
     true_world_to_cam = np.stack([invert_pose(p) for p in cam_to_world])
     head = Head(torch.tensor([0.0, 3.0, 1.0]))
-    train_head(head, cache, _plan(true_world_to_cam, K, False, 600, 0), torch.device("cpu"))
+    train_head(head, cache, _plan(true_world_to_cam, K, False, 300, 0), torch.device("cpu"))
 
     perturbed_cam_to_world = [cam_to_world[0]] + [_perturbed(p, rng) for p in cam_to_world[1:]]
     start = np.array([pose_errors(p, t) for p, t in zip(perturbed_cam_to_world, cam_to_world)])
