@@ -38,7 +38,7 @@ class DemoConfig:
     mapping_frames: int = setting(
         15, "frames of the mapping trajectory, spread over one loop (few: the case priors are for)", minimum=2
     )
-    query_frames: int = setting(60, "frames of the query trajectory", minimum=1)
+    query_frames: int = setting(60, "frames of the query trajectory (a path has two ends: at least 2)", minimum=2)
     prior: str = setting(
         "rgbd-laplace",
         "prior of the second map (the first has none); RGB-D priors use the rendered depth",

@@ -5,7 +5,7 @@ from scrpriors.cli import main
 
 def test_demo_writes_its_report(tmp_path, capsys, caplog):
     out = tmp_path / "demo"
-    args = ["demo", "--out", str(out), "--mapping-frames", "3", "--query-frames", "2"]
+    args = ["demo", "--out", str(out), "--mapping-frames", "2", "--query-frames", "2"]
     args += ["--iterations", "5", "--buffer-size", "5120"]
     with caplog.at_level(logging.INFO):
         assert main(args) == 0
@@ -18,9 +18,9 @@ def test_demo_writes_its_report(tmp_path, capsys, caplog):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
         assert f"]({name})" in summary
     assert len((out / "poses" / "none.txt").read_text().splitlines()) == 2
-    assert any("mapping 3 frames" in r.getMessage() for r in caplog.records)
+    assert any("mapping 2 frames" in r.getMessage() for r in caplog.records)
     caplog.clear()
     with caplog.at_level(logging.INFO):
         assert main(args) == 0, "a second run reuses the scene and maps"
     again = " ".join(r.getMessage() for r in caplog.records)
-    assert "rendering" not in again and "mapping 3 frames" not in again
+    assert "rendering" not in again and "mapping 2 frames" not in again

@@ -111,6 +111,7 @@ def test_truncated_jpeg_is_an_error_naming_it(tmp_path):
         (["reconstruct", "{scene}", "{tmp}/r", "--cooldown-inlier-ratio", "2"], "must be at most 1"),
         (["sample-prior", "--out", "{tmp}/folder"], "folder: already exists"),
         (["synth", "{tmp}/rooms", "--query-frames", "1"], "--query-frames must be 0 or at least 2"),
+        (["demo", "--out", "{tmp}/demo", "--query-frames", "1"], "--query-frames must be at least 2"),
         (["evaluate-poses", "{tmp}/p.txt", "{scene}", "--json", "{tmp}/folder"], "folder: is a folder"),
     ],
 )
