@@ -20,7 +20,7 @@ from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
-from scrpriors.output_paths import check_output_file
+from scrpriors.output_paths import check_output_file, check_output_folder
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.priors.diffusion_training import DiffusionTrainConfig
 from scrpriors.runtime import cpu_compute_dtype
@@ -409,6 +409,7 @@ def _run_synth(args: argparse.Namespace) -> None:
     from scrpriors.data.synthetic.generate import synthesize_scene
 
     config = replace(SynthConfig(), **config_overrides(args, SynthConfig))
+    check_output_folder(args.out, "the scenes")
     seeds = range(args.first_seed, args.first_seed + args.scenes)
     for seed in tqdm(seeds, desc="scenes", unit="scene", disable=None):
         folder = args.out / f"scene-{seed:04d}"

@@ -21,6 +21,7 @@ from scrpriors.mapping.config import config_from_preset
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.mapping.trainer import map_scene
 from scrpriors.nets.encoder import OUTPUT_STRIDE
+from scrpriors.output_paths import check_output_folder
 from scrpriors.settings import check_settings, setting
 
 logger = logging.getLogger(__name__)
@@ -28,6 +29,10 @@ logger = logging.getLogger(__name__)
 DEMO_SCENE = SynthConfig(width=640, height=480, layout="rectangle", gaze="inward")
 """One room seen across from its edges at full resolution: a two-room loop of close-up
 walls at 320x240 was not fitted by a map within the demo's time (docs/results.md)."""
+
+
+MAPPING_BATCH = config_from_preset("cpu").batch_size
+"""Features per mapping iteration of the `cpu` preset the demo maps with."""
 
 
 @dataclass(frozen=True)
@@ -45,7 +50,9 @@ class DemoConfig:
         choices=tuple(p for p in PRIORS if p != "none"),
     )
     iterations: int = setting(2500, "mapping iterations per map", minimum=1)
-    buffer_size: int = setting(256_000, "training buffer features per map", minimum=1)
+    buffer_size: int = setting(
+        256_000, "training buffer features per map (at least one mapping batch)", minimum=MAPPING_BATCH
+    )
 
     def __post_init__(self) -> None:
         check_settings(self)
@@ -128,7 +135,7 @@ def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str],
 
 def run_demo(out: Path, config: DemoConfig) -> Path:
     """Write the demo's report folder; return the summary's path. Reuses what exists."""
-    out = Path(out)
+    out = check_output_folder(out, "the demo's report")
     scene_folder = out / "scene"
     if not scene_folder.exists():
         logger.info("rendering room %d ...", config.seed)

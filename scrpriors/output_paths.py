@@ -13,11 +13,15 @@ def _check_can_create_in(path: Path, what: str) -> None:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
         raise NotADirectoryError(f"{path}: cannot write {what} there, {ancestor} is a file and not a folder")
+    _check_writable(ancestor, path, what)
+
+
+def _check_writable(folder: Path, path: Path, what: str) -> None:
     try:
-        tempfile.TemporaryFile(dir=ancestor).close()
+        tempfile.TemporaryFile(dir=folder).close()
     except OSError as error:
         raise PermissionError(
-            f"{path}: cannot write {what} there, {ancestor} is not writable ({error.strerror})"
+            f"{path}: cannot write {what} there, {folder} is not writable ({error.strerror})"
         ) from error
 
 
@@ -36,4 +40,16 @@ def check_new_folder(path: Path, what: str) -> Path:
     if path.exists():
         raise FileExistsError(f"{path}: already exists; choose a new folder for {what}")
     _check_can_create_in(path, what)
+    return path
+
+
+def check_output_folder(path: Path, what: str) -> Path:
+    """`path` as a folder to write `what` in; one that exists is written into (and reused)."""
+    path = Path(path)
+    if path.is_dir():
+        _check_writable(path, path, what)
+    elif path.exists():
+        raise NotADirectoryError(f"{path}: is a file; give {what} a folder path instead")
+    else:
+        _check_can_create_in(path, what)
     return path

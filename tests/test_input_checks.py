@@ -112,6 +112,9 @@ def test_truncated_jpeg_is_an_error_naming_it(tmp_path):
         (["sample-prior", "--out", "{tmp}/folder"], "folder: already exists"),
         (["synth", "{tmp}/rooms", "--query-frames", "1"], "--query-frames must be 0 or at least 2"),
         (["demo", "--out", "{tmp}/demo", "--query-frames", "1"], "--query-frames must be at least 2"),
+        (["demo", "--out", "{tmp}/demo", "--buffer-size", "100"], "--buffer-size must be at least 5120"),
+        (["demo", "--out", "{tmp}/garbage.bin"], "garbage.bin: is a file; give the demo's report a folder path"),
+        (["synth", "{tmp}/garbage.bin"], "garbage.bin: is a file; give the scenes a folder path"),
         (["evaluate-poses", "{tmp}/p.txt", "{scene}", "--json", "{tmp}/folder"], "folder: is a folder"),
     ],
 )
