@@ -79,7 +79,11 @@ def _perturbed(pose, rng):
     return moved
 
 
-def test_pose_and_focal_refinement_shrink_a_perturbation():
+def test_pose_and_focal_refinement_shrink_a_perturbation(monkeypatch):
+    # fp32 on every CPU: the margins below were measured in fp32 (rotation and translation
+    # errors fell to 0.13 and 0.38 of their start, the focal error to 0.003), and a CPU that
+    # would train in bf16 then runs the same arithmetic.
+    monkeypatch.setenv("SCRPRIORS_CPU_PRECISION", "fp32")
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
     points_p3 = np.stack([rng.uniform(-2, 2, 600), rng.uniform(-2, 2, 600), rng.uniform(0, 2, 600)], 1)
