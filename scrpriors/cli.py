@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from importlib.metadata import version
 from pathlib import Path
@@ -51,6 +53,26 @@ def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> N
         "world-to-camera: the 7-Scenes / 12-Scenes SfM pseudo ground truth, e.g. redkitchen_train.txt "
         "(default: the folder's poses)",
     )
+
+
+def _int_at_least(minimum: int) -> Callable[[str], int]:
+    """An argparse type: an integer of at least `minimum`."""
+
+    def integer(text: str) -> int:
+        value = int(text)
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}; got {value}")
+        return value
+
+    return integer
+
+
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number greater than 0."""
+    value = float(text)
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number greater than 0; got {text}")
+    return value
 
 
 def _add_device_option(parser: argparse.ArgumentParser) -> None:
@@ -177,12 +199,12 @@ def _add_evaluate_poses(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument("truth", type=Path, metavar="GT_SCENE", help=SCENE_HELP)
     evaluate.add_argument(
         "--min-confidence",
-        type=int,
+        type=_int_at_least(0),
         default=1000,
         help="inliers above which an image counts as registered (default: 1000, the paper's)",
     )
     evaluate.add_argument(
-        "--inlier-threshold", type=float, default=0.1, help="metres: alignment inlier distance (default: 0.1)"
+        "--inlier-threshold", type=_positive_float, default=0.1, help="metres: alignment inlier distance (default: 0.1)"
     )
     evaluate.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     _add_scene_options(evaluate, "train")
@@ -197,8 +219,10 @@ def _add_fit_depth_prior(commands: argparse._SubParsersAction) -> None:
     )
     fit.add_argument("scenes", type=Path, nargs="+", metavar="SCENE", help=SCENE_HELP)
     fit.add_argument("--out", type=Path, required=True, help="prior file to write (JSON), for `map --depth-prior`")
-    fit.add_argument("--max-frames", type=int, default=100, help="depth maps sampled in all (default: 100)")
-    fit.add_argument("--seed", type=int, default=0, help="seed of the frame sample (default: 0)")
+    fit.add_argument(
+        "--max-frames", type=_int_at_least(1), default=100, help="depth maps sampled in all (default: 100)"
+    )
+    fit.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the frame sample (default: 0)")
     _add_scene_options(fit, "train")
     fit.set_defaults(run=_run_fit_depth_prior)
 
@@ -224,8 +248,8 @@ def _add_synth(commands: argparse._SubParsersAction) -> None:
         "(separate mapping and query trajectories) and points.ply (metres, z up, floor at z = 0).",
     )
     synth.add_argument("out", type=Path, metavar="OUT", help="folder to write the scenes into")
-    synth.add_argument("--scenes", type=int, default=1, help="number of scenes (default: 1)")
-    synth.add_argument("--first-seed", type=int, default=0, help="seed of the first scene (default: 0)")
+    synth.add_argument("--scenes", type=_int_at_least(1), default=1, help="number of scenes (default: 1)")
+    synth.add_argument("--first-seed", type=_int_at_least(0), default=0, help="seed of the first scene (default: 0)")
     add_config_options(synth, SynthConfig)
     synth.set_defaults(run=_run_synth)
 
@@ -292,9 +316,9 @@ def _add_sample_prior(commands: argparse._SubParsersAction) -> None:
     )
     sample.add_argument("--prior", default="rooms", help="shipped prior name or file (default: rooms)")
     sample.add_argument("--out", type=Path, required=True, help="new folder for the samples")
-    sample.add_argument("--count", type=int, default=4, help="clouds to draw (default: 4)")
-    sample.add_argument("--points", type=int, default=5120, help="points per cloud (default: 5120)")
-    sample.add_argument("--seed", type=int, default=0, help="seed (default: 0)")
+    sample.add_argument("--count", type=_int_at_least(1), default=4, help="clouds to draw (default: 4)")
+    sample.add_argument("--points", type=_int_at_least(1), default=5120, help="points per cloud (default: 5120)")
+    sample.add_argument("--seed", type=_int_at_least(0), default=0, help="seed (default: 0)")
     _add_device_option(sample)
     sample.set_defaults(run=_run_sample_prior)
 

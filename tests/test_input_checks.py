@@ -1,6 +1,8 @@
 """Bad input is refused before any work, by an error that names the file or option and says
 what was expected, and nothing is written. Scenes are generated here: no data needed."""
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -104,6 +106,8 @@ def test_truncated_jpeg_is_an_error_naming_it(tmp_path):
         (["map", "{scene}", "{tmp}/folder"], "folder: is a folder; give the map a file path"),
         (["map", "{scene}", "{tmp}/garbage.bin/m.pt"], "garbage.bin is a file and not a folder"),
         (["map", "{scene}", "{tmp}/m.pt", "--layout", "7scenes"], "does not look like --layout 7scenes"),
+        (["map", "{scene}", "{tmp}/m.pt", "--prior", "laplace-nll", "--depth-prior", "{tmp}/zero_b.json"],
+         "zero_b.json: the prior's b must be a finite number of metres above 0; got 0"),
         (["localize", "{tmp}/a_map.pt", "{scene}", "--poses-out", "{tmp}/folder"], "folder: is a folder"),
         (["localize", "{tmp}/a_map.pt", "{scene}", "--poses-out", "x", "--threshold-px", "0"], "--threshold-px"),
         (["reconstruct", "{scene}", "{tmp}/r", "--focal", "nan"], "--focal must be a finite number"),
@@ -123,10 +127,34 @@ def test_bad_options_and_paths_are_refused_before_any_work(args, message, tmp_pa
     (tmp_path / "garbage.bin").write_bytes(b"not a pickle at all")
     (tmp_path / "folder").mkdir()
     torch.save({"format": "scrpriors-map", "head": {}}, tmp_path / "a_map.pt")
+    zero_b = {"format": "scrpriors-depth-prior", "mu": 2.0, "b": 0, "num_depths": 10, "sources": ["x"]}
+    (tmp_path / "zero_b.json").write_text(json.dumps(zero_b))
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     assert main([a.format(tmp=tmp_path, scene=scene) for a in args]) == 2
     assert message in capsys.readouterr().err
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before, "nothing may be written"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["sample-prior", "--out", "{tmp}/s", "--count", "0"], "argument --count: must be at least 1; got 0"),
+        (["sample-prior", "--out", "{tmp}/s", "--points", "-2"], "argument --points: must be at least 1; got -2"),
+        (["sample-prior", "--out", "{tmp}/s", "--seed", "-1"], "argument --seed: must be at least 0; got -1"),
+        (["synth", "{tmp}/rooms", "--scenes", "-3"], "argument --scenes: must be at least 1; got -3"),
+        (["synth", "{tmp}/rooms", "--first-seed", "-1"], "argument --first-seed: must be at least 0"),
+        (["fit-depth-prior", "{tmp}", "--out", "{tmp}/p.json", "--max-frames", "0"], "argument --max-frames"),
+        (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--inlier-threshold", "nan"], "greater than 0; got nan"),
+        (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--inlier-threshold", "-1"], "argument --inlier-threshold"),
+        (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--min-confidence", "-5"], "argument --min-confidence"),
+        (["synth", "{tmp}/rooms", "--scenes", "two"], "argument --scenes: invalid integer value: 'two'"),
+    ],
+)
+def test_counts_seeds_and_thresholds_out_of_range_are_refused_by_the_parser(args, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as done:
+        main([a.format(tmp=tmp_path) for a in args])
+    assert done.value.code == 2 and message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir()), "nothing may be written"
 
 
 def test_random_encoder_is_parsed_exactly():

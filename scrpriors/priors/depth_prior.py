@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -68,4 +69,8 @@ def load_depth_prior(path: Path) -> LaplaceDepthPrior:
         raise ValueError(f"{path}: not a depth prior file ({error})") from error
     if payload.get("format") != FORMAT:
         raise ValueError(f"{path}: not a depth prior file (written by `scrpriors fit-depth-prior`)")
+    for name in ("mu", "b"):
+        value = payload.get(name)
+        if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ValueError(f"{path}: the prior's {name} must be a finite number of metres above 0; got {value}")
     return LaplaceDepthPrior(payload["mu"], payload["b"], payload["num_depths"], tuple(payload["sources"]))
