@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ from scrpriors.mapping.priors import PRIORS
 from scrpriors.mapping.trainer import map_scene
 from scrpriors.nets.encoder import OUTPUT_STRIDE
 from scrpriors.output_paths import check_output_folder
-from scrpriors.settings import check_settings, setting
+from scrpriors.settings import check_settings, option_name, setting
 
 logger = logging.getLogger(__name__)
 
@@ -133,9 +134,33 @@ def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str],
     return "\n".join(lines) + "\n"
 
 
+SETTINGS_FILE = "settings.json"
+
+
+def _check_reusable(out: Path, config: DemoConfig) -> None:
+    """Refuse a report folder whose room and maps were made with other settings: they would
+    be reused as they are, under a summary that gives these settings."""
+    recorded_path = out / SETTINGS_FILE
+    if recorded_path.is_file():
+        recorded = json.loads(recorded_path.read_text())
+        changed = [
+            f"{option_name(k)} {recorded.get(k)} -> {v}" for k, v in asdict(config).items() if recorded.get(k) != v
+        ]
+        if changed:
+            raise ValueError(
+                f"{out}: holds a demo made with other settings ({', '.join(changed)}); "
+                "choose a new --out, or remove this one"
+            )
+    elif out.is_dir() and any(out.iterdir()):
+        raise ValueError(f"{out}: is not empty and holds no {SETTINGS_FILE} of a demo; choose a new --out")
+
+
 def run_demo(out: Path, config: DemoConfig) -> Path:
-    """Write the demo's report folder; return the summary's path. Reuses what exists."""
+    """Write the demo's report folder; return the summary's path. Reuses the room and maps of
+    an earlier run with the same settings."""
     out = check_output_folder(out, "the demo's report")
+    _check_reusable(out, config)
+    write_text_atomically(out / SETTINGS_FILE, json.dumps(asdict(config), indent=2) + "\n")
     scene_folder = out / "scene"
     if not scene_folder.exists():
         logger.info("rendering room %d ...", config.seed)

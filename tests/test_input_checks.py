@@ -2,6 +2,7 @@
 what was expected, and nothing is written. Scenes are generated here: no data needed."""
 
 import json
+from dataclasses import asdict
 
 import cv2
 import numpy as np
@@ -12,6 +13,7 @@ from scrpriors.cli import main
 from scrpriors.data import DatasetError, load_scene
 from scrpriors.data.images import image_size, read_rgb
 from scrpriors.data.synthetic.generate import SynthConfig
+from scrpriors.demo import DemoConfig
 from scrpriors.mapping.config import config_from_preset
 from scrpriors.mapping.trainer import map_scene
 from scrpriors.sfm.config import config_from_preset as reconstruct_config
@@ -110,6 +112,10 @@ def test_truncated_jpeg_is_an_error_naming_it(tmp_path):
          "zero_b.json: the prior's b must be a finite number of metres above 0; got 0"),
         (["localize", "{tmp}/a_map.pt", "{scene}", "--poses-out", "{tmp}/folder"], "folder: is a folder"),
         (["localize", "{tmp}/a_map.pt", "{scene}", "--poses-out", "x", "--threshold-px", "0"], "--threshold-px"),
+        (["localize", "{tmp}/a_map.pt", "{scene}", "--poses-out", "{tmp}/p.txt", "--min-iterations", "500",
+          "--max-iterations", "100"], "--min-iterations (500) must not exceed --max-iterations (100)"),
+        (["pretrain-encoder", "--out", "{tmp}/pt", "--room-pairs", "0", "--photo-pairs", "0"],
+         "--room-pairs 0 needs --photo-pairs 1 or more"),
         (["reconstruct", "{scene}", "{tmp}/r", "--focal", "nan"], "--focal must be a finite number"),
         (["reconstruct", "{scene}", "{tmp}/folder"], "folder: already exists"),
         (["reconstruct", "{scene}", "{tmp}/r", "--cooldown-inlier-ratio", "2"], "must be at most 1"),
@@ -119,6 +125,8 @@ def test_truncated_jpeg_is_an_error_naming_it(tmp_path):
         (["demo", "--out", "{tmp}/demo", "--buffer-size", "100"], "--buffer-size must be at least 5120"),
         (["demo", "--out", "{tmp}/garbage.bin"], "garbage.bin: is a file; give the demo's report a folder path"),
         (["synth", "{tmp}/garbage.bin"], "garbage.bin: is a file; give the scenes a folder path"),
+        (["demo", "--out", "{tmp}/old_demo"], "old_demo: holds a demo made with other settings (--seed 5 -> 0)"),
+        (["demo", "--out", "{tmp}"], "is not empty and holds no settings.json of a demo"),
         (["evaluate-poses", "{tmp}/p.txt", "{scene}", "--json", "{tmp}/folder"], "folder: is a folder"),
     ],
 )
@@ -129,6 +137,8 @@ def test_bad_options_and_paths_are_refused_before_any_work(args, message, tmp_pa
     torch.save({"format": "scrpriors-map", "head": {}}, tmp_path / "a_map.pt")
     zero_b = {"format": "scrpriors-depth-prior", "mu": 2.0, "b": 0, "num_depths": 10, "sources": ["x"]}
     (tmp_path / "zero_b.json").write_text(json.dumps(zero_b))
+    (tmp_path / "old_demo").mkdir()
+    (tmp_path / "old_demo" / "settings.json").write_text(json.dumps(asdict(DemoConfig(seed=5))))
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     assert main([a.format(tmp=tmp_path, scene=scene) for a in args]) == 2
     assert message in capsys.readouterr().err

@@ -13,7 +13,7 @@ import numpy as np
 import poselib
 
 from scrpriors.geometry import Intrinsics, invert_pose
-from scrpriors.settings import check_settings, setting
+from scrpriors.settings import check_order, check_settings, setting
 
 SOLVERS = ("poselib", "dsac")
 
@@ -34,6 +34,7 @@ class RansacConfig:
 
     def __post_init__(self) -> None:
         check_settings(self)
+        check_order(self, "min_iterations", "max_iterations")
 
 
 @dataclass(frozen=True)

@@ -53,3 +53,5 @@ class PretrainConfig:
         check_order(self, "min_focal_ratio", "max_focal_ratio")
         if not self.rooms and not self.scenes:
             raise ValueError("--rooms 0 needs --scenes: pre-training needs at least one room or real scan")
+        if self.room_pairs + self.photo_pairs == 0:
+            raise ValueError("--room-pairs 0 needs --photo-pairs 1 or more: each step needs at least one pair")

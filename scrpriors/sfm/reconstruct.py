@@ -159,7 +159,9 @@ class _Reconstruction:
         self.inputs, self.config, self.prior, self.structure = inputs, config, prior, structure
         self.encoder, self.device, self.cache = encoder, device, cache
         self.refine_focal = (not inputs.focal_known) if config.refine_focal is None else config.refine_focal
-        self.ransac = RansacConfig(max_iterations=config.registration_iterations, seed=config.seed)
+        iterations = config.registration_iterations
+        first = min(iterations, RansacConfig().min_iterations)  # --registration-iterations may be below it
+        self.ransac = RansacConfig(max_iterations=iterations, min_iterations=first, seed=config.seed)
 
     def register_all(self, head: Head, focal_factor: float, desc: str, points: bool = False) -> Registration:
         within = self.config.point_cloud_error_px if points else None
