@@ -125,6 +125,8 @@ def test_truncated_jpeg_is_an_error_naming_it(tmp_path):
         (["demo", "--out", "{tmp}/demo", "--buffer-size", "100"], "--buffer-size must be at least 5120"),
         (["demo", "--out", "{tmp}/garbage.bin"], "garbage.bin: is a file; give the demo's report a folder path"),
         (["synth", "{tmp}/garbage.bin"], "garbage.bin: is a file; give the scenes a folder path"),
+        (["convert", "{scene}", "{tmp}/garbage.bin/split"], "cannot write the ACE split there, "),
+        (["convert", "{scene}", "{tmp}/folder"], "folder: already exists; choose a new folder for the ACE split"),
         (["demo", "--out", "{tmp}/old_demo"], "old_demo: holds a demo made with other settings (--seed 5 -> 0)"),
         (["demo", "--out", "{tmp}"], "is not empty and holds no settings.json of a demo"),
         (["evaluate-poses", "{tmp}/p.txt", "{scene}", "--json", "{tmp}/folder"], "folder: is a folder"),
