@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import os
 import sys
 import time
@@ -26,6 +25,7 @@ from scrpriors.output_paths import check_output_file, check_output_folder
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.priors.diffusion_training import DiffusionTrainConfig
 from scrpriors.runtime import cpu_compute_dtype
+from scrpriors.settings import limits_problem
 from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
 from scrpriors.sfm.config import ReconstructConfig
 
@@ -55,24 +55,19 @@ def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> N
     )
 
 
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    """An argparse type: an integer of at least `minimum`."""
+def _bounded(kind: type[int] | type[float], **limits: float) -> Callable[[str], float]:
+    """An argparse type: the text read as `kind`, within `limits` (those of `settings.setting`),
+    refused with the wording of the settings' own checks."""
 
-    def integer(text: str) -> int:
-        value = int(text)
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be at least {minimum}; got {value}")
+    def parse(text: str) -> float:
+        value = kind(text)
+        problem = limits_problem(value, **limits)
+        if problem:
+            raise argparse.ArgumentTypeError(f"{problem}; got {value!r}")
         return value
 
-    return integer
-
-
-def _positive_float(text: str) -> float:
-    """An argparse type: a finite number greater than 0."""
-    value = float(text)
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number greater than 0; got {text}")
-    return value
+    parse.__name__ = "integer" if kind is int else "number"  # argparse: "invalid integer value: 'x'"
+    return parse
 
 
 def _add_device_option(parser: argparse.ArgumentParser) -> None:
@@ -199,12 +194,15 @@ def _add_evaluate_poses(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument("truth", type=Path, metavar="GT_SCENE", help=SCENE_HELP)
     evaluate.add_argument(
         "--min-confidence",
-        type=_int_at_least(0),
+        type=_bounded(int, minimum=0),
         default=1000,
         help="inliers above which an image counts as registered (default: 1000, the paper's)",
     )
     evaluate.add_argument(
-        "--inlier-threshold", type=_positive_float, default=0.1, help="metres: alignment inlier distance (default: 0.1)"
+        "--inlier-threshold",
+        type=_bounded(float, above=0),
+        default=0.1,
+        help="metres: alignment inlier distance (default: 0.1)",
     )
     evaluate.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     _add_scene_options(evaluate, "train")
@@ -220,9 +218,9 @@ def _add_fit_depth_prior(commands: argparse._SubParsersAction) -> None:
     fit.add_argument("scenes", type=Path, nargs="+", metavar="SCENE", help=SCENE_HELP)
     fit.add_argument("--out", type=Path, required=True, help="prior file to write (JSON), for `map --depth-prior`")
     fit.add_argument(
-        "--max-frames", type=_int_at_least(1), default=100, help="depth maps sampled in all (default: 100)"
+        "--max-frames", type=_bounded(int, minimum=1), default=100, help="depth maps sampled in all (default: 100)"
     )
-    fit.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the frame sample (default: 0)")
+    fit.add_argument("--seed", type=_bounded(int, minimum=0), default=0, help="seed of the frame sample (default: 0)")
     _add_scene_options(fit, "train")
     fit.set_defaults(run=_run_fit_depth_prior)
 
@@ -248,8 +246,10 @@ def _add_synth(commands: argparse._SubParsersAction) -> None:
         "(separate mapping and query trajectories) and points.ply (metres, z up, floor at z = 0).",
     )
     synth.add_argument("out", type=Path, metavar="OUT", help="folder to write the scenes into")
-    synth.add_argument("--scenes", type=_int_at_least(1), default=1, help="number of scenes (default: 1)")
-    synth.add_argument("--first-seed", type=_int_at_least(0), default=0, help="seed of the first scene (default: 0)")
+    synth.add_argument("--scenes", type=_bounded(int, minimum=1), default=1, help="number of scenes (default: 1)")
+    synth.add_argument(
+        "--first-seed", type=_bounded(int, minimum=0), default=0, help="seed of the first scene (default: 0)"
+    )
     add_config_options(synth, SynthConfig)
     synth.set_defaults(run=_run_synth)
 
@@ -316,9 +316,11 @@ def _add_sample_prior(commands: argparse._SubParsersAction) -> None:
     )
     sample.add_argument("--prior", default="rooms", help="shipped prior name or file (default: rooms)")
     sample.add_argument("--out", type=Path, required=True, help="new folder for the samples")
-    sample.add_argument("--count", type=_int_at_least(1), default=4, help="clouds to draw (default: 4)")
-    sample.add_argument("--points", type=_int_at_least(1), default=5120, help="points per cloud (default: 5120)")
-    sample.add_argument("--seed", type=_int_at_least(0), default=0, help="seed (default: 0)")
+    sample.add_argument("--count", type=_bounded(int, minimum=1), default=4, help="clouds to draw (default: 4)")
+    sample.add_argument(
+        "--points", type=_bounded(int, minimum=1), default=5120, help="points per cloud (default: 5120)"
+    )
+    sample.add_argument("--seed", type=_bounded(int, minimum=0), default=0, help="seed (default: 0)")
     _add_device_option(sample)
     sample.set_defaults(run=_run_sample_prior)
 

@@ -30,22 +30,33 @@ def option_name(field_name: str) -> str:
     return "--" + field_name.replace("_", "-")
 
 
-def _problem(value: Any, field: dataclasses.Field) -> str | None:
-    """What is wrong with `value` for `field`'s limits, or None."""
-    meta = field.metadata
-    if meta.get("choices") is not None and value not in meta["choices"]:
-        return f"must be one of {', '.join(meta['choices'])}"
+def limits_problem(
+    value: Any,
+    minimum: float | None = None,
+    above: float | None = None,
+    maximum: float | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> str | None:
+    """What is wrong with `value` for the limits `setting` takes, or None."""
+    if choices is not None and value not in choices:
+        return f"must be one of {', '.join(choices)}"
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         return None
     if not math.isfinite(value):
         return "must be a finite number"
-    if meta.get("minimum") is not None and value < meta["minimum"]:
-        return f"must be at least {meta['minimum']:g}"
-    if meta.get("above") is not None and value <= meta["above"]:
-        return f"must be greater than {meta['above']:g}"
-    if meta.get("maximum") is not None and value > meta["maximum"]:
-        return f"must be at most {meta['maximum']:g}"
+    if minimum is not None and value < minimum:
+        return f"must be at least {minimum:g}"
+    if above is not None and value <= above:
+        return f"must be greater than {above:g}"
+    if maximum is not None and value > maximum:
+        return f"must be at most {maximum:g}"
     return None
+
+
+def _problem(value: Any, field: dataclasses.Field) -> str | None:
+    """What is wrong with `value` for `field`'s limits, or None."""
+    meta = field.metadata
+    return limits_problem(value, meta.get("minimum"), meta.get("above"), meta.get("maximum"), meta.get("choices"))
 
 
 def check_settings(config: Any) -> None:

@@ -156,7 +156,7 @@ def test_bad_options_and_paths_are_refused_before_any_work(args, message, tmp_pa
         (["synth", "{tmp}/rooms", "--scenes", "-3"], "argument --scenes: must be at least 1; got -3"),
         (["synth", "{tmp}/rooms", "--first-seed", "-1"], "argument --first-seed: must be at least 0"),
         (["fit-depth-prior", "{tmp}", "--out", "{tmp}/p.json", "--max-frames", "0"], "argument --max-frames"),
-        (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--inlier-threshold", "nan"], "greater than 0; got nan"),
+        (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--inlier-threshold", "nan"], "must be a finite number; got nan"),
         (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--inlier-threshold", "-1"], "argument --inlier-threshold"),
         (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--min-confidence", "-5"], "argument --min-confidence"),
         (["synth", "{tmp}/rooms", "--scenes", "two"], "argument --scenes: invalid integer value: 'two'"),
