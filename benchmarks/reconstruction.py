@@ -9,9 +9,12 @@ only scores). --synth VARIANT reconstructs instead a procedural room of that var
 with exact poses and depth (SYNTH_FRAMES frames of one loop round the room).
 
 Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor depth),
-'none-focal' (no prior, the focal length refined from 0.7 x the diagonal instead of the
-calibrated one) or 'none-far' (no prior, the seed fitted towards ACE's 10 m
-initialisation instead of the Laplace prior's location). --colmap adds pycolmap (SIFT,
+optionally followed by options joined with '+': 'focal' (the focal length refined from
+0.7 x the diagonal instead of the calibrated one), 'plane' (the seed pulled to the Laplace
+prior's location, a plane, instead of the depth network's depth), 'far' (to ACE's 10 m
+initialisation) and 'colmap' (`--init colmap`: COLMAP's registration in place of the seed),
+e.g. 'mono-laplace+focal' or 'none+plane+focal'. 'none-focal' and 'none-far' are the rows
+of before the depth network: 'none+plane+focal' and 'none+far'. --colmap adds pycolmap (SIFT,
 sequential matching, incremental mapping, focal fixed at the calibrated one) on the same
 images; --colmap-focal adds pycolmap with the focal length refined by its bundle adjustment
 from the same 0.7 x diagonal as 'none-focal' (does the sequence itself constrain the focal?).
@@ -48,7 +51,23 @@ from scrpriors.sfm.poses_file import PoseEntry, read_poses_file
 from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
-VARIANTS = tuple(PRIORS) + ("none-focal", "none-far")
+OPTIONS = ("focal", "plane", "far", "colmap")
+ALIASES = {"none-focal": "none+plane+focal", "none-far": "none+far"}
+
+
+def parse_variant(variant: str) -> tuple[str, set[str]]:
+    """'PRIOR[+OPTION...]' -> (prior, options); raises on an unknown prior or option."""
+    prior, *options = ALIASES.get(variant, variant).split("+")
+    if prior not in PRIORS or not set(options) <= set(OPTIONS):
+        raise argparse.ArgumentTypeError(
+            f"{variant!r}: expected PRIOR[+OPTION...], PRIOR one of {', '.join(PRIORS)}, OPTION of {', '.join(OPTIONS)}"
+        )
+    return prior, set(options)
+
+
+def _variant(text: str) -> str:
+    parse_variant(text)
+    return text
 SYNTH_ROOM_SEED = 3
 SYNTH_FRAMES = 100
 
@@ -92,10 +111,11 @@ def _row(evaluation, minutes: float) -> dict:
 
 
 def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path) -> dict:
-    prior = "none" if variant.startswith("none") else variant
-    seeding = "far" if variant == "none-far" else "laplace"
-    config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding)
-    source = replace(scene, calibrated=False) if variant == "none-focal" else scene
+    prior, options = parse_variant(variant)
+    seeding = "far" if "far" in options else "laplace" if "plane" in options else "network"
+    init = "colmap" if "colmap" in options else "seed"
+    config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding, init=init)
+    source = replace(scene, calibrated=False) if "focal" in options else scene
     inputs = prepare_input(source, use_scene_depth=PRIORS[prior].needs_depth)
     # A fresh run each time: a work folder left by an interrupted run would be resumed.
     for folder in (out, work_folder_of(out)):
@@ -105,7 +125,8 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path) -
     result = reconstruct(inputs, out, config)
     minutes = (time.perf_counter() - start) / 60
     evaluation = evaluate_poses(read_poses_file(out / POSES_FILE), scene, PAPER_MIN_CONFIDENCE)
-    return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal}
+    return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal,
+                                        "seed_depth": "colmap" if init == "colmap" else seeding}
 
 
 def run_colmap(scene: Scene, out: Path, refine_focal: bool) -> dict:
@@ -169,7 +190,7 @@ def _table(rows: list[dict]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--every", type=int, default=5, help="reconstruct every K-th frame (default: 5)")
-    parser.add_argument("--variants", nargs="*", default=["none"], choices=VARIANTS)
+    parser.add_argument("--variants", nargs="*", default=["none"], type=_variant, metavar="VARIANT")
     parser.add_argument("--colmap", action="store_true", help="also run COLMAP (pycolmap) on the same images")
     parser.add_argument(
         "--colmap-focal",

@@ -55,7 +55,7 @@ def main() -> None:
             map_scene(mapping, map_path, config)
             minutes = (time.perf_counter() - start) / 60
             summary = localize_scene(map_path, query, LocalizeConfig()).summary
-            depth = evaluate_depth(map_path, mapping)
+            depth = evaluate_depth(map_path, mapping).map
             row = {"rate": rate, "frames": len(mapping), "prior": prior, "iterations": config.iterations}
             row |= {"seed": config.seed, "map_minutes": minutes}
             row |= {"5cm5deg": summary.percent_within["5cm/5deg"], "10cm5deg": summary.percent_within["10cm/5deg"]}

@@ -21,6 +21,7 @@ from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
+from scrpriors.monodepth.config import DepthTrainConfig
 from scrpriors.output_paths import check_output_file, check_output_folder
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.priors.diffusion_training import DiffusionTrainConfig
@@ -111,6 +112,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_synth(commands)
     _add_demo(commands)
     _add_pretrain_encoder(commands)
+    _add_train_depth_network(commands)
     _add_train_diffusion_prior(commands)
     _add_sample_prior(commands)
     _add_evaluate_depth(commands)
@@ -290,6 +292,24 @@ def _add_pretrain_encoder(commands: argparse._SubParsersAction) -> None:
     pretrain.set_defaults(run=_run_pretrain_encoder)
 
 
+def _add_train_depth_network(commands: argparse._SubParsersAction) -> None:
+    train = commands.add_parser(
+        "train-depth-network",
+        help="train the monocular depth network (metric depth and uncertainty) on procedural rooms and RGB-D scans",
+        description="Render procedural rooms and read any real RGB-D scans given with --scenes (cached in "
+        "OUT/views/), encode every view with the shipped encoder (frozen) once, and train a depth decoder on "
+        "those features: metric depth for a canonical camera and a Laplace scale, by the Laplace likelihood of "
+        "log depth. Writes OUT/checkpoint.pt, the network OUT/depth.pt (for --depth-network) and its record "
+        "OUT/depth.json at every checkpoint; running the same command again resumes.",
+    )
+    train.add_argument(
+        "--out", type=Path, default=Path("scrpriors-depth"), help="run folder (default: scrpriors-depth)"
+    )
+    _add_device_option(train)
+    add_config_options(train, DepthTrainConfig)
+    train.set_defaults(run=_run_train_depth_network)
+
+
 def _add_train_diffusion_prior(commands: argparse._SubParsersAction) -> None:
     train = commands.add_parser(
         "train-diffusion-prior",
@@ -331,7 +351,8 @@ def _add_evaluate_depth(commands: argparse._SubParsersAction) -> None:
         help="compare the depth of a map's scene coordinates with measured depth",
         description="For every frame of SCENE (RGB-D, posed): the camera depth of the map's predicted scene "
         "coordinates against measured depth: Abs Rel, Sq Rel, RMSE, RMSE log, delta < 1.25 / 1.25^2 / 1.25^3. "
-        "Predicted depths are clamped to 1..65535 mm so that none is dropped.",
+        "Predicted depths are clamped to 1..65535 mm so that none is dropped. Beside it, the depth network's "
+        "depth at the same pixels (--depth-network none leaves it out).",
     )
     evaluate.add_argument("map", type=Path, metavar="MAP", help="map file written by `map`")
     evaluate.add_argument("scene", type=Path, metavar="SCENE", help=SCENE_HELP)
@@ -340,6 +361,11 @@ def _add_evaluate_depth(commands: argparse._SubParsersAction) -> None:
         type=Path,
         help="new folder for one 16-bit PNG (mm) per frame at the prediction resolution: "
         "PNG pixel (i, j) is image pixel (8j + 4, 8i + 4)",
+    )
+    evaluate.add_argument(
+        "--depth-network",
+        default="scrpriors",
+        help="depth network scored beside the map: 'scrpriors' (shipped), a depth.pt, or none (default: scrpriors)",
     )
     _add_device_option(evaluate)
     _add_scene_options(evaluate, "train")
@@ -395,7 +421,8 @@ def _run_reconstruct(args: argparse.Namespace) -> None:
         f"focal {result.focal:.1f} px, {result.seconds / 60:.1f} min; written to {result.out}"
     )
     if result.registered <= 1:
-        print("nothing registered beyond the seed: poses_final.txt lists every image with confidence 0")
+        print("nothing registered beyond the seed: poses_final.txt lists every image with its best pose and inlier "
+              "count, none above --registration-confidence")
 
 
 def _run_evaluate_poses(args: argparse.Namespace) -> None:
@@ -469,6 +496,17 @@ def _run_pretrain_encoder(args: argparse.Namespace) -> None:
     )
 
 
+def _run_train_depth_network(args: argparse.Namespace) -> None:
+    from scrpriors.monodepth.training import train_depth_network
+    from scrpriors.runtime import resolve_device
+
+    config = replace(DepthTrainConfig(), **config_overrides(args, DepthTrainConfig))
+    result = train_depth_network(args.out, config, resolve_device(args.device), arguments=args.argv)
+    figures = ", ".join(f"{name} {value:.3f}" for name, value in result.validation.items() if name != "step")
+    print(f"depth network after {result.step} of {config.steps} steps written to {result.weights} "
+          f"(record {result.record}); held-out rooms: {figures or 'none'}")
+
+
 def _run_train_diffusion_prior(args: argparse.Namespace) -> None:
     from scrpriors.priors.diffusion_training import train_diffusion_prior
     from scrpriors.runtime import resolve_device
@@ -488,12 +526,20 @@ def _run_sample_prior(args: argparse.Namespace) -> None:
 
 def _run_evaluate_depth(args: argparse.Namespace) -> None:
     from scrpriors.eval.depth_evaluation import evaluate_depth
+    from scrpriors.monodepth.network import load_depth_network
+    from scrpriors.runtime import resolve_device
 
     scene = _scene(args, args.scene)
-    metrics = evaluate_depth(args.map, scene, args.depth_out, args.device)
+    network = None
+    if args.depth_network != "none":
+        network = load_depth_network(args.depth_network, resolve_device(args.device))
+    report = evaluate_depth(args.map, scene, args.depth_out, args.device, network)
     print(f"depth of {args.map}'s predictions on {len(scene)} frames of {args.scene}:")
-    print("| " + " | ".join(metrics) + " |\n" + "|---" * len(metrics) + "|")
-    print("| " + " | ".join(f"{value:.3f}" for value in metrics.values()) + " |")
+    print("| depth | " + " | ".join(report.map) + " |\n" + "|---" * (len(report.map) + 1) + "|")
+    rows = {"map": report.map} | ({} if report.network is None else {f"depth network ({args.depth_network})":
+                                                                       report.network})
+    for name, metrics in rows.items():
+        print(f"| {name} | " + " | ".join(f"{value:.3f}" for value in metrics.values()) + " |")
     if args.depth_out:
         print(f"depth maps written to {args.depth_out}")
 

@@ -21,8 +21,10 @@ from scrpriors.localize.localizer import LocalizationResult, LocalizeConfig, Sce
 from scrpriors.mapping.config import config_from_preset
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.mapping.trainer import map_scene
-from scrpriors.nets.encoder import OUTPUT_STRIDE
+from scrpriors.monodepth.network import load_depth_network
+from scrpriors.nets.encoder import OUTPUT_STRIDE, SHIPPED
 from scrpriors.output_paths import check_output_folder
+from scrpriors.runtime import resolve_device
 from scrpriors.settings import check_settings, option_name, setting
 
 logger = logging.getLogger(__name__)
@@ -88,7 +90,7 @@ def _map_and_localize(
     seconds = float(timing.read_text()) if timing.is_file() else float("nan")
     located = localize_scene(map_path, queries, LocalizeConfig(), out / "poses" / f"{prior}.txt")
     return MethodRun(
-        name, map_path, seconds, located, evaluate_depth(map_path, mapping), evaluate_depth(map_path, queries)
+        name, map_path, seconds, located, evaluate_depth(map_path, mapping).map, evaluate_depth(map_path, queries).map
     )
 
 
@@ -102,7 +104,8 @@ def _cloud(predictor: ScenePredictor, frames) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(points), np.concatenate(errors)
 
 
-def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str], config: DemoConfig) -> str:
+def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str], config: DemoConfig,
+             network_depth: tuple[dict[str, float], dict[str, float]]) -> str:
     labels = [threshold_label(m, d) for m, d in THRESHOLDS]
     lines = [
         "# scrpriors demo",
@@ -123,11 +126,14 @@ def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str],
         cells += [f"{d['abs_rel']:.3f} / {d['sq_rel']:.3f}" for d in (run.mapping_depth, run.query_depth)]
         cells += [f"{run.map_seconds:.0f}", f"{run.located.ms_per_frame:.0f}"]
         lines.append(f"| {run.name} | " + " | ".join(cells) + " |")
+    depth_cells = [f"{d['abs_rel']:.3f} / {d['sq_rel']:.3f}" for d in network_depth]
+    lines.append("| depth network alone | " + " | ".join(["-"] * (len(labels) + 1) + depth_cells + ["-", "-"]) + " |")
     lines += [
         "",
         "Mapping seconds include building the training buffer. Depth: the camera depth of each map's scene "
         "coordinates against the rendered depth (`scrpriors evaluate-depth`), in the frames the map was made "
-        "from and in the query frames; the depth figure shows the first mapping frame.",
+        "from and in the query frames, and the shipped depth network's depth at the same pixels; the depth "
+        "figure shows the first mapping frame.",
         "",
     ]
     lines += [f"![{name}]({name})" for name in figure_names]
@@ -192,5 +198,10 @@ def run_demo(out: Path, config: DemoConfig) -> Path:
         pixels, coords, intrinsics = predictor.predict(frame)
         rows, cols = intrinsics.height // OUTPUT_STRIDE, intrinsics.width // OUTPUT_STRIDE
         depths[f"predicted ({name})"] = camera_depth(coords, frame.cam_to_world).reshape(rows, cols)
+    network = load_depth_network(SHIPPED, resolve_device("auto"))
+    network_depth = tuple(evaluate_depth(runs[0].map_path, scene, depth_network=network).network
+                          for scene in (mapping, queries))
+    depths["depth network"] = network.predict(frame.load_rgb(), frame.intrinsics).depth_hw
     figures.frame_and_depth(out / figure_names[3], frame.load_rgb(), depths)
-    return write_text_atomically(out / "summary.md", _summary(runs, scene_folder, figure_names, config))
+    return write_text_atomically(out / "summary.md",
+                                 _summary(runs, scene_folder, figure_names, config, network_depth))

@@ -48,7 +48,9 @@ class TruthPredictor:
 def test_true_predictions_on_a_resized_image_score_zero_and_png_pixels_follow_the_convention(tmp_path, monkeypatch):
     scene = _scene(tmp_path / "scene")
     monkeypatch.setattr(depth_evaluation, "ScenePredictor", TruthPredictor)
-    metrics = depth_evaluation.evaluate_depth(tmp_path / "unused.pt", scene, tmp_path / "depth")
+    report = depth_evaluation.evaluate_depth(tmp_path / "unused.pt", scene, tmp_path / "depth")
+    metrics = report.map
+    assert report.network is None
     assert metrics["abs_rel"] < 2e-3 and metrics["delta1"] == pytest.approx(1.0)
     png = cv2.imread(str(tmp_path / "depth" / "f.png"), cv2.IMREAD_UNCHANGED)
     scale = 480 / HEIGHT

@@ -186,7 +186,8 @@ def test_nothing_registered_beyond_the_seed_still_writes_every_pose(room, tmp_pa
     assert main(args) == 0
     assert "nothing registered beyond the seed" in capsys.readouterr().out
     entries = read_poses_file(out / "poses_final.txt")
-    assert len(entries) == 4 and sorted(e.confidence for e in entries)[:3] == [0, 0, 0]
+    # Every image keeps its pose and real inlier count, though none reaches the threshold.
+    assert len(entries) == 4 and all(0 < e.confidence < 1_000_000 for e in entries)
     assert "Nothing registered beyond the seed image" in (out / "summary.md").read_text()
 
 
@@ -199,3 +200,29 @@ def test_evaluate_poses_prints_a_table_and_writes_json(reconstruction, data_dir,
     assert "ATE cm" in capsys.readouterr().out
     figures = json.loads(report.read_text())
     assert figures["images"] == 24 and figures["registered"] >= 18
+
+
+def test_colmap_start_registers_a_textured_room_at_metric_scale(room, tmp_path):
+    from scrpriors.eval.alignment import robust_similarity
+    from scrpriors.sfm.colmap_start import colmap_start
+
+    scene = load_scene(room, frames="range:0:12")
+    truth = np.stack([f.cam_to_world for f in scene.frames])
+    median_depth = float(np.median([np.median(f.load_depth_m()) for f in scene.frames]))
+    start = colmap_start(prepare_input(scene), tmp_path / "colmap", False, None, median_depth)
+    assert start.registered_n.sum() >= 6, "SIFT finds too little in these renders for all 12 (COLMAP: 8 of 12)"
+    centres = np.stack([np.linalg.inv(m)[:3, 3] for m in start.world_to_cam_n44[start.registered_n]])
+    # COLMAP places a few of these renders wrongly (repeated texture); the others fix the scale.
+    fit, inliers = robust_similarity(centres, truth[start.registered_n, :3, 3], 0.05)
+    assert inliers.sum() >= 5 and 0.8 < fit.scale < 1.25, "scaled so that the median point depth is metric"
+
+
+def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):
+    out = tmp_path / "out"
+    args = ["reconstruct", str(room), str(out), "--frames", "range:0:12", "--init", "colmap",
+            "--seed-without-depth", "laplace", "--registration-confidence", "50", *TINY_OPTIONS]
+    assert main(args) == 0
+    entries = read_poses_file(out / "poses_final.txt")
+    assert len(entries) == 12 and all(e.confidence > 0 for e in entries)
+    rounds = json.loads((out / "reconstruction.json").read_text())["rounds"]
+    assert rounds[0]["iterations"] == 0 and rounds[0]["registered"] >= 6, "round 0 is COLMAP's registration"

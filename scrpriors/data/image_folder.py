@@ -17,9 +17,11 @@ from scrpriors.geometry import Intrinsics
 INITIAL_FOCAL_OF_DIAGONAL = 0.7
 
 
-def initial_intrinsics(width: int, height: int) -> Intrinsics:
-    """ACE0's starting point for an uncalibrated camera."""
-    return Intrinsics.from_focal(INITIAL_FOCAL_OF_DIAGONAL * math.hypot(width, height), width, height)
+def initial_intrinsics(width: int, height: int, exif_focal: float | None = None) -> Intrinsics:
+    """The starting point for an uncalibrated camera: the focal length its EXIF states when
+    known (as COLMAP starts), else ACE0's 0.7 x the diagonal."""
+    focal = INITIAL_FOCAL_OF_DIAGONAL * math.hypot(width, height) if exif_focal is None else exif_focal
+    return Intrinsics.from_focal(focal, width, height)
 
 
 def image_files(folder: Path) -> list[Path]:

@@ -30,6 +30,8 @@ class ScrBatch:
     """Sensor depth at each sample in metres, 0 where invalid; None for RGB-only mapping."""
     iteration: int
     total_iterations: int
+    network_depth_b2: torch.Tensor | None = None
+    """(B, 2) metres: the depth network's depth at each sample and its Laplace scale; None without one."""
 
     @property
     def size(self) -> int:
@@ -63,6 +65,7 @@ def make_batch(
     measured_depth_b: torch.Tensor | None,
     iteration: int,
     total_iterations: int,
+    network_depth_b2: torch.Tensor | None = None,
 ) -> ScrBatch:
     """Transform predictions into their cameras and measure their reprojection errors."""
     rotation = world_to_cam_b34[:, :, :3]
@@ -82,4 +85,5 @@ def make_batch(
         measured_depth_b,
         iteration,
         total_iterations,
+        network_depth_b2,
     )

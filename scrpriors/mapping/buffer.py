@@ -15,6 +15,7 @@ from scrpriors.data.scene import Scene
 from scrpriors.geometry import invert_pose
 from scrpriors.mapping.augment import AugmentedView, augment_view
 from scrpriors.mapping.config import MappingConfig
+from scrpriors.monodepth.network import DepthNetwork, append_network_maps, predicted_maps
 from scrpriors.nets.encoder import FEATURE_DIM, OUTPUT_STRIDE
 from scrpriors.nets.image_input import feature_pixels, normalise, to_gray
 from scrpriors.runtime import inference_context
@@ -34,6 +35,8 @@ class TrainingBuffer:
     """(N,) index of the view each feature came from."""
     measured_depth_n: torch.Tensor | None
     """(N,) sensor depth at each feature in metres (0 = none); None for RGB-only."""
+    network_depth_n2: torch.Tensor | None
+    """(N, 2) the depth network's depth and Laplace scale at each feature, metres; None without it."""
     world_to_cam_m34: torch.Tensor
     cam_to_world_m34: torch.Tensor
     calibration_m33: torch.Tensor
@@ -80,14 +83,19 @@ def build_buffer(
     use_depth: bool,
     device: torch.device,
     rng: np.random.Generator,
+    depth_network: DepthNetwork | None = None,
 ) -> TrainingBuffer:
     """Fill a buffer of `config.buffer_size` features, passing over the shuffled mapping
-    images as often as needed, each time with a fresh augmentation."""
+    images as often as needed, each time with a fresh augmentation; with `depth_network`,
+    its depth and scale at every feature as well."""
     size = config.buffer_size
     features_nc = torch.empty((size, FEATURE_DIM), dtype=torch.float16)
     pixels_n2 = torch.empty((size, 2))
     view_n = torch.empty(size, dtype=torch.int64)
     depth_n = torch.zeros(size) if use_depth else None
+    network_n2 = None if depth_network is None else torch.zeros((size, 2))
+    network_maps: dict[int, np.ndarray] = {}
+    """(H, W, 2) of each frame, predicted on its first augmentation."""
     world_to_cam, cam_to_world, calibration, frame_m = [], [], [], []
     filled = 0
     progress = tqdm(total=size, desc="buffer", unit="feat", unit_scale=True, leave=False, disable=None)
@@ -95,7 +103,10 @@ def build_buffer(
         while filled < size:
             for frame_index in rng.permutation(len(scene)):
                 frame = scene.frames[frame_index]
-                depth = frame.load_depth_m() if use_depth else None
+                if depth_network is not None and frame_index not in network_maps:
+                    network_maps[frame_index] = predicted_maps(depth_network, frame.load_rgb(), frame.intrinsics)
+                depth = append_network_maps(frame.load_depth_m() if use_depth else None,
+                                            network_maps.get(frame_index))
                 view = augment_view(to_gray(frame.load_rgb()), depth, frame.intrinsics, frame.cam_to_world, config, rng)
                 take = min(config.samples_per_image, size - filled)
                 sample = sample_view(view, encoder, take, device, rng)
@@ -106,8 +117,12 @@ def build_buffer(
                 features_nc[rows] = features.half().cpu()
                 pixels_n2[rows] = torch.from_numpy(pixels)
                 view_n[rows] = len(world_to_cam)
+                if depths is not None:
+                    depths = depths.astype(np.float32).reshape(take, -1)
                 if depth_n is not None:
-                    depth_n[rows] = torch.from_numpy(depths.astype(np.float32))
+                    depth_n[rows] = torch.from_numpy(depths[:, 0])
+                if network_n2 is not None:
+                    network_n2[rows] = torch.from_numpy(depths[:, -2:])
                 world_to_cam.append(invert_pose(view.cam_to_world)[:3])
                 cam_to_world.append(view.cam_to_world[:3])
                 calibration.append(view.intrinsics.matrix)
@@ -127,6 +142,7 @@ def build_buffer(
         pixels_n2,
         view_n,
         depth_n,
+        network_n2,
         stack(world_to_cam),
         stack(cam_to_world),
         stack(calibration),

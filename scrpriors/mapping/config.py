@@ -39,6 +39,9 @@ class MappingConfig:
     )
     depth_prior: str | None = setting(None, "Laplace depth prior file from fit-depth-prior; overrides --laplace-mu/-b")
     diffusion_prior: str = setting("rooms", "diffusion prior for --prior diffusion: a shipped name or a file")
+    depth_network: str = setting(
+        SHIPPED, "depth network for --prior mono-laplace: 'scrpriors' (shipped) or a depth.pt of train-depth-network"
+    )
     laplace_mu: float = setting(1.73, "location of the Laplace depth prior, metres", above=0)
     laplace_b: float = setting(0.6, "scale of the Laplace depth prior, metres", above=0)
     buffer_size: int = setting(8_000_000, "encoder features in the training buffer", minimum=1)

@@ -25,6 +25,7 @@ class Prior:
     """Base of all priors: `weight * loss(batch)`; claims no samples."""
 
     needs_depth = False
+    needs_network_depth = False
 
     def __init__(self, weight: float) -> None:
         self.weight = weight
@@ -40,9 +41,10 @@ class Prior:
         return self.weight * self.loss(batch)
 
 
-def laplace_nll(x: torch.Tensor, mu: torch.Tensor | float, b: float) -> torch.Tensor:
+def laplace_nll(x: torch.Tensor, mu: torch.Tensor | float, b: torch.Tensor | float) -> torch.Tensor:
     """Per-element -log Laplace(x; mu, b)."""
-    return (x - mu).abs() / b + math.log(2.0 * b)
+    log_2b = torch.log(2.0 * b) if isinstance(b, torch.Tensor) else math.log(2.0 * b)
+    return (x - mu).abs() / b + log_2b
 
 
 def laplace_quantiles(count: int, mu: float, b: float, device: torch.device | None = None) -> torch.Tensor:
@@ -93,6 +95,19 @@ class RGBDLaplacePrior(Prior):
         return nll.sum() / batch.size
 
 
+class MonoLaplacePrior(Prior):
+    """The RGB-D Laplace NLL without a sensor: predicted depth under Laplace(network depth,
+    network scale), so that the network's confident pixels pull harder than its unsure ones."""
+
+    needs_network_depth = True
+
+    def loss(self, batch: ScrBatch) -> torch.Tensor:
+        depth_b, scale_b = batch.network_depth_b2[:, 0], batch.network_depth_b2[:, 1]
+        known = (depth_b > 0) & (scale_b > 0)
+        nll = laplace_nll(batch.depth_b[known], depth_b[known], scale_b[known])
+        return nll.sum() / batch.size
+
+
 class DSACRGBDPrior(Prior):
     """DSAC*'s RGB-D loss: Euclidean distance to the depth-derived scene coordinate.
 
@@ -125,6 +140,8 @@ class PriorSpec:
     description: str
     needs_depth: bool = False
     """Measured depth for every image."""
+    needs_network_depth: bool = False
+    """The depth network's prediction for every image."""
 
 
 PRIORS: dict[str, PriorSpec] = {
@@ -132,6 +149,10 @@ PRIORS: dict[str, PriorSpec] = {
     "laplace-nll": PriorSpec(0.1, "probabilistic", "NLL of depth under Laplace(mu, b)"),
     "laplace-wd": PriorSpec(0.1, "probabilistic", "Wasserstein distance of depths to Laplace(mu, b)"),
     "rgbd-laplace": PriorSpec(1.0, "probabilistic", "Laplace NLL centred at measured depth, b' = 0.1 m", True),
+    "mono-laplace": PriorSpec(
+        1.0, "probabilistic", "Laplace NLL centred at the depth network's depth, with its predicted scale",
+        needs_network_depth=True,
+    ),
     "dsac-rgbd": PriorSpec(1.0, "ace", "DSAC* RGB-D baseline: distance to depth-derived coordinates", True),
     "diffusion": PriorSpec(4000.0, "ace", "score of a point-cloud DDPM (--diffusion-prior), from 20% of training"),
 }
@@ -151,6 +172,8 @@ def build_prior(name: str, weight: float | None, mu: float, b: float, diffusion_
         return LaplaceWassersteinPrior(weight, mu, b)
     if name == "rgbd-laplace":
         return RGBDLaplacePrior(weight)
+    if name == "mono-laplace":
+        return MonoLaplacePrior(weight)
     if name == "diffusion":
         from scrpriors.mapping.diffusion_prior import DiffusionPrior
         from scrpriors.priors.diffusion_model import load_diffusion_model

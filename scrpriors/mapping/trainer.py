@@ -26,6 +26,7 @@ from scrpriors.mapping.clusters import kmeans
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
 from scrpriors.mapping.priors import PRIORS, Prior, build_prior
+from scrpriors.monodepth.network import DepthNetwork, load_depth_network
 from scrpriors.nets.encoder import FEATURE_DIM, EncoderIdentity, for_inference, load_encoder
 from scrpriors.nets.global_input import head_input
 from scrpriors.nets.head import GLACE_WIDTH, HEAD_WIDTH, Head
@@ -141,6 +142,7 @@ def _buffer(
     encoder: nn.Module,
     use_depth: bool,
     device: torch.device,
+    depth_network: DepthNetwork | None,
 ) -> tuple[TrainingBuffer, float]:
     """The saved buffer of an interrupted run, or a new one; and the seconds spent building it."""
     path = work.path(part.file(BUFFER))
@@ -149,7 +151,7 @@ def _buffer(
         return TrainingBuffer.load(path), 0.0
     start = time.perf_counter()
     rng = np.random.default_rng(config.seed + part.index)
-    buffer = build_buffer(scene, encoder, config, use_depth, device, rng)
+    buffer = build_buffer(scene, encoder, config, use_depth, device, rng, depth_network)
     write_atomically(path, buffer.save)
     return buffer, time.perf_counter() - start
 
@@ -233,6 +235,7 @@ def _batch(
         None if buffer.measured_depth_n is None else buffer.measured_depth_n[index],
         iteration,
         total_iterations,
+        None if buffer.network_depth_n2 is None else buffer.network_depth_n2[index],
     )
 
 
@@ -317,13 +320,14 @@ def _train_head(
     encoder: nn.Module,
     descriptors_fd: torch.Tensor | None,
     device: torch.device,
+    depth_network: DepthNetwork | None,
 ) -> _HeadRun:
     """Train one head on `scene` (an ensemble's cluster, or the whole scene), resumably."""
     finished = work.load(part.file(HEAD)) if part.count > 1 else None
     if finished is not None:
         return _HeadRun(Head.from_state_dict(finished["head"]), 0.0, 0.0, finished["loss"], config.iterations)
     use_depth = prior is not None and prior.needs_depth
-    buffer, buffer_seconds = _buffer(work, part, scene, config, encoder, use_depth, device)
+    buffer, buffer_seconds = _buffer(work, part, scene, config, encoder, use_depth, device, depth_network)
     buffer = buffer.to(device)
     global_dimensions = 0 if descriptors_fd is None else descriptors_fd.shape[1]
     global_input = None
@@ -394,6 +398,9 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     torch.manual_seed(config.seed)
     encoder, encoder_identity = load_encoder(config.encoder)
     encoder = for_inference(encoder, device)  # frozen: it only predicts
+    depth_network = None
+    if prior is not None and prior.needs_network_depth:
+        depth_network = load_depth_network(config.depth_network, device)
     work = WorkFolder(map_path, _fingerprint(scene, config, encoder_identity))
     if config.head == "glace" and descriptor is None:
         descriptor, descriptors_fd = _pooled_descriptors(work, scene, config, encoder, device)
@@ -402,7 +409,8 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
         rows = None if descriptors_fd is None else descriptors_fd[torch.from_numpy(frames)]
         part = _Part(index, len(groups))
         runs.append(
-            _train_head(work, part, scene.subset(frames.tolist()), config, prior, structure, encoder, rows, device)
+            _train_head(work, part, scene.subset(frames.tolist()), config, prior, structure, encoder, rows, device,
+                        depth_network)
         )
     heads = [run.head for run in runs]
     save_map(map_path, heads, encoder_identity, asdict(config), config.short_side, descriptor, cluster_centres)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from pathlib import Path
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -16,10 +17,17 @@ from scrpriors.data.loader import load_scene
 from scrpriors.data.scene import DatasetError, Frame, Scene
 from scrpriors.geometry import Intrinsics
 from scrpriors.nets.image_input import to_gray
-from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.pretrain.views import CACHE_FORMAT, SceneViews, load_views, save_views
 
 logger = logging.getLogger(__name__)
+
+
+class ScanSettings(Protocol):
+    """What reading a scan's views depends on (PretrainConfig and DepthTrainConfig have it)."""
+
+    width: int
+    height: int
+    scene_frames: int
 
 
 def _usable_scene(folder: Path) -> Scene:
@@ -79,12 +87,12 @@ def _evenly_spaced(count: int, most: int) -> list[int]:
     return sorted(set(np.linspace(0, count - 1, min(count, most)).round().astype(int).tolist()))
 
 
-def _cache_name(folder: Path, frames: list[Frame], config: PretrainConfig) -> str:
+def _cache_name(folder: Path, frames: list[Frame], config: ScanSettings) -> str:
     key = repr((str(folder.resolve()), [f.name for f in frames], config.width, config.height, CACHE_FORMAT))
     return f"scene-{folder.name}-{hashlib.sha256(key.encode()).hexdigest()[:12]}.npz"
 
 
-def select_scan_frames(folders: tuple[str, ...], config: PretrainConfig) -> dict[Path, list[Frame]]:
+def select_scan_frames(folders: tuple[str, ...], config: ScanSettings) -> dict[Path, list[Frame]]:
     """At most `config.scene_frames` evenly spaced frames of each scan, every scan checked
     (depth, poses, image size) before any image is read."""
     selected = {}
@@ -97,7 +105,7 @@ def select_scan_frames(folders: tuple[str, ...], config: PretrainConfig) -> dict
     return selected
 
 
-def read_scans(selected: dict[Path, list[Frame]], cache: Path, config: PretrainConfig) -> list[SceneViews]:
+def read_scans(selected: dict[Path, list[Frame]], cache: Path, config: ScanSettings) -> list[SceneViews]:
     """The selected frames of each scan as training views, read once into `cache`."""
     cache.mkdir(parents=True, exist_ok=True)
     scans = []

@@ -7,6 +7,7 @@ import hashlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 from tqdm import tqdm
@@ -17,7 +18,6 @@ from scrpriors.data.synthetic.rooms import generate_room
 from scrpriors.data.synthetic.trajectory import camera_path
 from scrpriors.geometry import Intrinsics
 from scrpriors.nets.image_input import to_gray
-from scrpriors.pretrain.config import PretrainConfig
 
 logger = logging.getLogger(__name__)
 
@@ -25,6 +25,16 @@ VARIANT_SHARES = {"textured": 0.8, "repeated": 0.1, "textureless": 0.1}
 """How often each room variant is drawn: the hard variants teach what cannot be told apart."""
 CACHE_FORMAT = 2
 """Version of the cached views' file contents; part of their names."""
+
+
+class RenderSettings(Protocol):
+    """What rendering a room's views depends on (PretrainConfig and DepthTrainConfig have it)."""
+
+    width: int
+    height: int
+    frames_per_room: int
+    min_focal_ratio: float
+    max_focal_ratio: float
 
 
 @dataclass(frozen=True)
@@ -52,7 +62,7 @@ class SceneViews:
         return self.cam_to_world[:, :3, 3].mean(0)
 
 
-def render_room(seed: int, config: PretrainConfig) -> SceneViews:
+def render_room(seed: int, config: RenderSettings) -> SceneViews:
     rng = np.random.default_rng(seed)
     variant = rng.choice(list(VARIANT_SHARES), p=list(VARIANT_SHARES.values()))
     room = generate_room(seed, variant=str(variant))
@@ -85,14 +95,14 @@ def load_views(path: Path, name: str) -> SceneViews:
         return SceneViews(name, data["gray"], data["depth"], data["cam_to_world"], data["intrinsics_f4"])
 
 
-def _render_settings(config: PretrainConfig) -> str:
+def _render_settings(config: RenderSettings) -> str:
     """What a cached render depends on besides its seed, for its file name."""
     settings = (config.min_focal_ratio, config.max_focal_ratio, tuple(VARIANT_SHARES.items()))
     digest = hashlib.sha256(repr(settings).encode()).hexdigest()[:8]
     return f"{config.width}x{config.height}-{config.frames_per_room}-{digest}-v{CACHE_FORMAT}"
 
 
-def load_rooms(folder: Path, seeds: list[int], config: PretrainConfig) -> list[SceneViews]:
+def load_rooms(folder: Path, seeds: list[int], config: RenderSettings) -> list[SceneViews]:
     """The rooms' views, rendering (with progress) those not yet in `folder`."""
     folder.mkdir(parents=True, exist_ok=True)
     rooms = []

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.encoder import SHIPPED
 from scrpriors.settings import check_order, check_settings, config_with_preset, setting
 
-SEEDS_WITHOUT_DEPTH = ("laplace", "far")
-"""Depth-free seeding: 'laplace' pulls the seed image's coordinates to the Laplace depth
-prior's location along each ray; 'far' to ACE's initialisation point 10 m along it."""
+SEEDS_WITHOUT_DEPTH = ("network", "laplace", "far")
+"""Seeding without measured depth: 'network' pulls the seed image's coordinates to the depth
+network's prediction (ACE0 uses ZoeDepth there); 'laplace' to the Laplace depth prior's
+location along each ray, a plane; 'far' to ACE's initialisation point 10 m along it."""
+
+INITS = ("seed", "colmap")
 
 ACE0_PRIOR_WEIGHTS = {"diffusion": 200.0}
 """Where the paper's ACE0 weight differs from its ACE relocalization weight (priors.PRIORS)."""
@@ -35,11 +39,26 @@ class ReconstructConfig:
         above=0,
     )
     refine_focal: bool | None = setting(None, "refine the focal length while mapping; default: only when not given")
+    focal_search: tuple[float, ...] = setting(
+        (0.8, 0.9, 1.1, 1.25),
+        "where the focal length is refined, the seed image is mapped again at these multiples of the initial "
+        "focal length, and the one under which the scoring images gather the most inliers is kept; 1 alone skips",
+    )
     refine_poses: bool = setting(True, "refine the poses of the mapped images while mapping (ACE0's MLP)")
     seed_without_depth: str = setting(
-        "laplace",
-        "seeding without depth: 'laplace' (target at the prior's location) or 'far' (ACE's 10 m)",
+        "network",
+        "seeding without measured depth: 'network' (the depth network's depth), 'laplace' (a plane at the "
+        "prior's location) or 'far' (ACE's 10 m)",
         choices=SEEDS_WITHOUT_DEPTH,
+    )
+    depth_network: str = setting(
+        SHIPPED, "depth network of the seed and of --prior mono-laplace: 'scrpriors' (shipped) or a depth.pt"
+    )
+    init: str = setting(
+        "seed",
+        "how the reconstruction starts: 'seed' (ACE0's: one image mapped alone) or 'colmap' (pycolmap's SIFT SfM "
+        "registers what it can; the rounds add the images it left out)",
+        choices=INITS,
     )
     seed_candidates: int = setting(5, "candidate seed images, each mapped alone and scored", minimum=1)
     seed_scoring_images: int = setting(1000, "images registered to score a seed candidate", minimum=1)
@@ -77,6 +96,9 @@ class ReconstructConfig:
     def __post_init__(self) -> None:
         check_settings(self)
         check_order(self, "min_lr", "max_lr")
+        bad = [f for f in self.focal_search if not (math.isfinite(f) and f > 0)]
+        if bad:
+            raise ValueError(f"--focal-search takes positive multiples of the focal length; got {bad[0]!r}")
 
 
 PRESETS: dict[str, dict] = {

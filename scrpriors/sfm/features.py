@@ -23,6 +23,7 @@ from scrpriors.geometry import invert_pose
 from scrpriors.mapping.augment import augment_view
 from scrpriors.mapping.buffer import sample_view
 from scrpriors.mapping.config import MappingConfig
+from scrpriors.monodepth.network import DepthNetwork, append_network_maps, predicted_maps
 from scrpriors.nets.encoder import FEATURE_DIM
 from scrpriors.nets.image_input import to_gray
 from scrpriors.runtime import inference_context
@@ -32,6 +33,8 @@ logger = logging.getLogger(__name__)
 
 MEASURED, SEED = 0, 1
 """Columns of FeatureCache.depth_n2: sensor depth, and the depth used to seed."""
+NETWORK_DEPTH, NETWORK_SCALE = 0, 1
+"""Columns of FeatureCache.network_n2: the depth network's depth and its Laplace scale."""
 
 
 @dataclass
@@ -44,6 +47,8 @@ class FeatureCache:
     """(N,) view of each feature."""
     depth_n2: torch.Tensor | None
     """(N, 2) metres, 0 = none: sensor depth and seeding depth; None without any depth."""
+    network_n2: torch.Tensor | None
+    """(N, 2) metres: the depth network's depth and Laplace scale; None without a depth network."""
     image_v: torch.Tensor
     """(V,) image index of each view."""
     rotation_v33: torch.Tensor
@@ -84,16 +89,23 @@ def build_feature_cache(
     samples_per_image: int,
     device: torch.device,
     seed: int,
+    depth_network: DepthNetwork | None = None,
 ) -> FeatureCache:
-    """`passes` augmented views of every image, `samples_per_image` features from each."""
+    """`passes` augmented views of every image, `samples_per_image` features from each; with
+    `depth_network`, its depth and scale at every feature as well."""
     rng = np.random.default_rng(seed)
     count = len(inputs)
     with_depth = inputs.has_depth or any(d is not None for d in inputs.seed_depth)
+    network_maps = None
+    if depth_network is not None:
+        frames = tqdm(inputs.frames, desc="depth network", unit="img", leave=False, disable=None)
+        network_maps = [predicted_maps(depth_network, frame.load_rgb(), frame.intrinsics) for frame in frames]
     size = passes * count * samples_per_image
     features_nc = torch.empty((size, FEATURE_DIM), dtype=torch.float16)
     pixels_n2 = torch.empty((size, 2))
     view_n = torch.empty(size, dtype=torch.int64)
     depth_n2 = torch.zeros((size, 2)) if with_depth else None
+    network_n2 = None if network_maps is None else torch.zeros((size, 2))
     image_v, rotation_v, scale_v = [], [], []
     filled = 0
     encoder = encoder.to(device, memory_format=torch.channels_last)
@@ -102,7 +114,9 @@ def build_feature_cache(
         for _ in range(passes):
             for index in rng.permutation(count):
                 frame = inputs.frames[index]
-                depth = _depth_stack(inputs, index) if with_depth else None
+                # Every depth map of the image is warped with it: sensor and seeding, then the network's.
+                depth = append_network_maps(_depth_stack(inputs, index) if with_depth else None,
+                                            None if network_maps is None else network_maps[index])
                 view = augment_view(to_gray(frame.load_rgb()), depth, frame.intrinsics, np.eye(4), augmentation, rng)
                 progress.update(1)
                 sample = sample_view(view, encoder, samples_per_image, device, rng)
@@ -114,7 +128,9 @@ def build_feature_cache(
                 pixels_n2[rows] = torch.from_numpy(pixels)
                 view_n[rows] = len(image_v)
                 if depth_n2 is not None:
-                    depth_n2[rows] = torch.from_numpy(depths.astype(np.float32))
+                    depth_n2[rows] = torch.from_numpy(depths[:, :2].astype(np.float32))
+                if network_n2 is not None:
+                    network_n2[rows] = torch.from_numpy(depths[:, -2:].astype(np.float32))
                 image_v.append(int(index))
                 rotation_v.append(invert_pose(view.cam_to_world)[:3, :3])
                 scale_v.append(view.intrinsics.fx / frame.intrinsics.fx)
@@ -126,6 +142,7 @@ def build_feature_cache(
         pixels_n2[:filled],
         view_n[:filled],
         None if depth_n2 is None else depth_n2[:filled],
+        None if network_n2 is None else network_n2[:filled],
         torch.tensor(image_v, dtype=torch.int64),
         torch.from_numpy(np.stack(rotation_v)).float(),
         torch.tensor(scale_v, dtype=torch.float32),

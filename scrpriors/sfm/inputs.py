@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from scrpriors.data.exif import exif_focal_px
 from scrpriors.data.image_folder import initial_intrinsics
 from scrpriors.data.images import check_readable
 from scrpriors.data.scene import DatasetError, DepthSource, Frame, Scene
@@ -80,19 +81,21 @@ def prepare_input(
     use_scene_depth: bool = False,
 ) -> ReconstructionInput:
     """The scene's frames without poses. Intrinsics: `focal` (original pixels) when given,
-    else the scene's calibration, else 0.7 x the image diagonal. Depth: `depth_folder`, or the
+    else the scene's calibration, else the first image's EXIF focal length, else 0.7 x the
+    image diagonal. Depth: `depth_folder`, or the
     scene's own when `use_scene_depth`; none otherwise."""
     if len(scene) < 2:
         raise DatasetError(f"{scene.root}: {len(scene)} image(s); reconstruction needs at least two")
     if focal is not None and not (math.isfinite(focal) and focal > 0):
         raise ValueError(f"--focal {focal}: must be a positive number of pixels")
+    exif_focal = None if focal is not None or scene.calibrated else exif_focal_px(scene.frames[0].image_path)
     frames = []
     for frame in scene.frames:
         k = frame.intrinsics
         if focal is not None:
             k = Intrinsics(focal, focal, k.cx, k.cy, k.width, k.height)
         elif not scene.calibrated:
-            k = initial_intrinsics(k.width, k.height)
+            k = initial_intrinsics(k.width, k.height, exif_focal)
         frames.append(replace(frame, intrinsics=k, cam_to_world=None, depth=frame.depth if use_scene_depth else None))
     frames = tuple(frames)
     _check_images(frames)

@@ -49,8 +49,8 @@ def _summary(
         "",
     ]
     if registered_n.sum() <= 1:
-        lines += ["**Nothing registered beyond the seed image**: the poses file lists every image, with "
-                  "confidence 0 for those not registered.", ""]
+        lines += ["**Nothing registered beyond the seed image**: the poses file lists every image with its best "
+                  "pose and inlier count, none above the threshold.", ""]
     lines += ["| round | images mapped | registered after | focal px | iterations | seconds |",
               "|---|---|---|---|---|---|"]
     for r in history:
@@ -64,7 +64,6 @@ def write_outputs(
     out: Path,
     inputs: ReconstructionInput,
     registration: Registration,
-    ever_registered_n: np.ndarray,
     focal_factor: float,
     head: Head,
     encoder: EncoderIdentity,
@@ -77,8 +76,8 @@ def write_outputs(
     for index, frame in enumerate(inputs.frames):
         cam_to_world = invert_pose(registration.world_to_cam_n44[index])
         intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
-        confidence = int(registration.inliers_n[index]) if ever_registered_n[index] else 0
-        entries.append(PoseEntry(frame.name, cam_to_world, intrinsics.fx, confidence))
+        # Every image keeps its pose and real inlier count, so that another threshold can be applied later.
+        entries.append(PoseEntry(frame.name, cam_to_world, intrinsics.fx, int(registration.inliers_n[index])))
         if not registered_n[index]:
             continue
         points = registration.points[index]

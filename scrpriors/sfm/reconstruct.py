@@ -1,9 +1,10 @@
 """`reconstruct`: ACE0's neural structure-from-motion loop, resumable round by round.
 
-Seed (one image mapped alone, the best of a few candidates) -> rounds of mapping the
-registered images with their current poses (warm-started head, pose and focal refinement)
-and re-registering every image -> when registration stops growing, a fresh head refitted
-on all registered images -> a last registration gives the poses written out.
+Seed (one image mapped alone, the best of a few candidates; or COLMAP's registration with
+--init colmap) -> rounds of mapping the registered images with their current poses
+(warm-started head, pose and focal refinement) and re-registering every image -> when
+registration stops growing, a fresh head refitted on all registered images -> a last
+registration gives the poses written out.
 """
 
 from __future__ import annotations
@@ -22,18 +23,20 @@ from scrpriors.data.scene import DatasetError
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.mapping.priors import PRIORS, Prior, build_prior
+from scrpriors.monodepth.network import DepthNetwork, load_depth_network
 from scrpriors.nets.encoder import for_inference, load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.output_paths import check_new_folder
 from scrpriors.resumable import WorkFolder
 from scrpriors.runtime import resolve_device
+from scrpriors.sfm.colmap_start import colmap_start, require_pycolmap
 from scrpriors.sfm.config import ACE0_PRIOR_WEIGHTS, ReconstructConfig
 from scrpriors.sfm.features import MEASURED, FeatureCache, build_feature_cache
 from scrpriors.sfm.inputs import ReconstructionInput
 from scrpriors.sfm.outputs import write_outputs
 from scrpriors.sfm.registration import Registration, register_images, with_focal_factor
 from scrpriors.sfm.schedule import OneCycle, WarmupCooldown
-from scrpriors.sfm.seeding import ROUND_TAU, choose_seed
+from scrpriors.sfm.seeding import ROUND_TAU, choose_seed, search_focal
 from scrpriors.sfm.training import TrainingPlan, train_head
 
 logger = logging.getLogger(__name__)
@@ -89,7 +92,6 @@ class _State:
     head: dict
     world_to_cam_n44: np.ndarray
     inliers_n: np.ndarray
-    ever_registered_n: np.ndarray
     focal_factor: float
     history: list[RoundRecord]
     seconds: float
@@ -102,7 +104,6 @@ class _State:
             "head": self.head,
             "world_to_cam_n44": torch.from_numpy(self.world_to_cam_n44),
             "inliers_n": torch.from_numpy(self.inliers_n),
-            "ever_registered_n": torch.from_numpy(self.ever_registered_n),
             "focal_factor": self.focal_factor,
             "history": [asdict(r) for r in self.history],
             "seconds": self.seconds,
@@ -116,7 +117,6 @@ class _State:
             payload["head"],
             payload["world_to_cam_n44"].numpy(),
             payload["inliers_n"].numpy(),
-            payload["ever_registered_n"].numpy(),
             payload["focal_factor"],
             [RoundRecord(**r) for r in payload["history"]],
             payload["seconds"],
@@ -124,13 +124,17 @@ class _State:
         )
 
 
-def _fingerprint(inputs: ReconstructionInput, config: ReconstructConfig, encoder_sha: str) -> str:
+def _fingerprint(inputs: ReconstructionInput, config: ReconstructConfig, encoder_sha: str,
+                 depth_network_stamp: list | None) -> str:
+    """What a resumed run must share: settings, every image, depth and seeding-depth file, the
+    encoder's weights and the depth network's file, each by size and modification time."""
     settings = {k: v for k, v in asdict(config).items() if k != "device"}
     files = []
-    for frame in inputs.frames:
+    for frame, seed_depth in zip(inputs.frames, inputs.seed_depth, strict=True):
         paths = [frame.image_path] + ([frame.depth.path] if frame.depth else [])
+        paths += [seed_depth.path] if seed_depth else []
         files.append([frame.name] + [[str(p), p.stat().st_size, p.stat().st_mtime_ns] for p in paths])
-    payload = {"config": settings, "files": files, "encoder": encoder_sha,
+    payload = {"config": settings, "files": files, "encoder": encoder_sha, "depth_network": depth_network_stamp,
                "intrinsics": [asdict(f.intrinsics) for f in inputs.frames]}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
@@ -149,6 +153,18 @@ def _check(inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior 
         raise DatasetError(
             f"--prior {config.prior} needs a depth map for every image: give --depth DIR or a scene with depth/"
         )
+
+
+def _depth_network(inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior | None,
+                   device: torch.device) -> DepthNetwork | None:
+    """The depth network, where the seed (or COLMAP's metric scale) or the prior uses it: the
+    seed when no image has measured or seeding depth."""
+    measured_seed = inputs.has_depth or any(d is not None for d in inputs.seed_depth)
+    seeds_from_network = config.seed_without_depth == "network" and not measured_seed
+    # COLMAP's start uses the network for its metric scale where the seed would have.
+    if seeds_from_network or (prior is not None and prior.needs_network_depth):
+        return load_depth_network(config.depth_network, device)
+    return None
 
 
 class _Reconstruction:
@@ -173,6 +189,11 @@ class _Reconstruction:
             return None
         return self.cache.depth_n2[self.cache.rows_of(images), MEASURED]
 
+    def _network_depth(self, images: list[int]) -> torch.Tensor | None:
+        if self.prior is None or not self.prior.needs_network_depth:
+            return None
+        return self.cache.network_n2[self.cache.rows_of(images)]
+
     def plan(self, images: list[int], state: _State, schedule, tau: float | None, pose_wait: int,
              seed: int, desc: str) -> TrainingPlan:
         return TrainingPlan(
@@ -183,6 +204,7 @@ class _Reconstruction:
             structure=self.structure,
             prior=self.prior,
             depth_m=self._depth(images),
+            network_depth_m2=self._network_depth(images),
             tau=tau,
             refine_poses=self.config.refine_poses,
             refine_focal=self.refine_focal,
@@ -203,20 +225,42 @@ class _Reconstruction:
 def _seed_state(run: _Reconstruction, start: float) -> _State:
     config = run.config
     seed = choose_seed(run.inputs, run.cache, run.encoder, config, run.ransac, run.device)
-    logger.info("seed image %s registers %.1f %% of the scoring images",
-                run.inputs.frames[seed.image].name, 100 * seed.rate)
+    if run.refine_focal and config.focal_search:
+        seed = search_focal(seed, run.inputs, run.cache, run.encoder, config, run.ransac, run.device)
+    logger.info("seed image %s registers %.1f %% of the scoring images at focal %.1f px",
+                run.inputs.frames[seed.image].name, 100 * seed.rate, run.focal_px(seed.focal_factor))
     if len(seed.scoring_images) == len(run.inputs):
         registration = seed.registration
     else:
-        registration = run.register_all(seed.head, 1.0, "register")
+        registration = run.register_all(seed.head, seed.focal_factor, "register")
     inliers = registration.inliers_n.copy()
     inliers[seed.image] = max(int(inliers[seed.image]), config.registration_confidence + 1)
     world_to_cam = registration.world_to_cam_n44.copy()
     world_to_cam[seed.image] = np.eye(4)
     registered = inliers > config.registration_confidence
     seconds = time.perf_counter() - start
-    record = RoundRecord(0, 1, int(registered.sum()), run.focal_px(1.0), config.seed_iterations, seconds)
-    return _State(0, seed.head.state_dict(), world_to_cam, inliers, registered, 1.0, [record], seconds, False)
+    record = RoundRecord(0, 1, int(registered.sum()), run.focal_px(seed.focal_factor), config.seed_iterations,
+                         seconds)
+    return _State(0, seed.head.state_dict(), world_to_cam, inliers, seed.focal_factor, [record], seconds, False)
+
+
+def _colmap_state(run: _Reconstruction, folder: Path, depth_network: DepthNetwork | None,
+                  start: float) -> _State | None:
+    """The state COLMAP's registration gives, in place of the seed; None (seed instead) when
+    it registers fewer than two images."""
+    config = run.config
+    colmap = colmap_start(run.inputs, folder, run.refine_focal, depth_network, config.laplace_mu)
+    registered = colmap.registered_n
+    if registered.sum() < 2:
+        logger.warning("COLMAP registered %d image(s): seeding as ACE0 does instead", registered.sum())
+        return None
+    centres = np.stack([np.linalg.inv(colmap.world_to_cam_n44[i])[:3, 3] for i in np.flatnonzero(registered)])
+    head = Head(torch.from_numpy(centres.mean(0)).float())
+    inliers = np.where(registered, config.registration_confidence + 1, 0).astype(np.int64)
+    seconds = time.perf_counter() - start
+    record = RoundRecord(0, int(registered.sum()), int(registered.sum()), colmap.focal_px, 0, seconds)
+    return _State(0, head.state_dict(), colmap.world_to_cam_n44, inliers, colmap.focal_px / run.focal_px(1.0),
+                  [record], seconds, False)
 
 
 def _mapping_round(run: _Reconstruction, state: _State) -> _State:
@@ -242,7 +286,7 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
     best_registered = max(r.registered for r in state.history)
     finished = rounds_over(record.registered, best_registered, len(run.inputs), number, config.max_rounds)
     return _State(number, head.state_dict(), registration.world_to_cam_n44, registration.inliers_n,
-                  state.ever_registered_n | registered, focal_factor, state.history + [record],
+                  focal_factor, state.history + [record],
                   state.seconds + seconds, finished)
 
 
@@ -267,17 +311,22 @@ def reconstruct(
     out = Path(out)
     prior, structure = _prior(config)
     _check(inputs, config, prior, out)
+    if config.init == "colmap":
+        require_pycolmap()
     device = resolve_device(config.device)
     encoder, identity = load_encoder(config.encoder)
     encoder = for_inference(encoder, device)  # frozen: it only predicts
-    work = WorkFolder(out, _fingerprint(inputs, config, identity.sha256))
+    depth_network = _depth_network(inputs, config, prior, device)
+    stamp = None if depth_network is None else depth_network.file_stamp
+    work = WorkFolder(out, _fingerprint(inputs, config, identity.sha256, stamp))
     start = time.perf_counter()
     cache = build_feature_cache(inputs, encoder, MappingConfig(), config.augmented_passes,
-                                config.samples_per_image, device, config.seed)
+                                config.samples_per_image, device, config.seed, depth_network)
     run = _Reconstruction(inputs, config, prior, structure, encoder, device, cache)
     saved = work.load(STATE)
     if saved is None:
-        state = _seed_state(run, start)
+        state = _colmap_state(run, work.path("colmap"), depth_network, start) if config.init == "colmap" else None
+        state = state or _seed_state(run, start)
         work.save(STATE, state.to_payload())
     else:
         state = _State.from_payload(saved)
@@ -294,13 +343,12 @@ def reconstruct(
         head.load_state_dict(state.head)
         focal_factor, iterations = state.focal_factor, 0
         registration = run.register_all(head, focal_factor, "final register", points=True)
-    ever = state.ever_registered_n | (registration.inliers_n > config.registration_confidence)
     final = RoundRecord(state.round + 1, len(run.registered(state)),
                         int((registration.inliers_n > config.registration_confidence).sum()),
                         run.focal_px(focal_factor), iterations, time.perf_counter() - final_start)
     seconds = state.seconds + final.seconds
     history = state.history + [final]
-    write_outputs(out, inputs, registration, ever, focal_factor, head, identity, config, history)
+    write_outputs(out, inputs, registration, focal_factor, head, identity, config, history)
     work.remove()
     result = ReconstructionResult(out, len(inputs), final.registered, history, final.focal, seconds)
     logger.info("%d of %d images registered; written to %s (%.0f s)", result.registered, result.images, out, seconds)

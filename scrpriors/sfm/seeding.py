@@ -2,9 +2,10 @@
 target, scored by how many images register against it (ACE0's seeding).
 
 ACE0 takes its depth target from a monocular depth network downloaded at run time; here it
-comes from measured depth (RGB-D input or --seed-depth) or, without depth, from the Laplace
-depth prior: every pixel is pulled to the prior's location along its ray ('laplace'), or
-to ACE's initialisation point 10 m along it ('far').
+comes from measured depth (RGB-D input or --seed-depth) or, without depth, from the shipped
+depth network ('network'), from the Laplace depth prior: every pixel is pulled to the
+prior's location along its ray ('laplace'), or to ACE's initialisation point 10 m along it
+('far').
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ from torch import nn
 from scrpriors.mapping.priors import DSACRGBDPrior
 from scrpriors.nets.head import Head
 from scrpriors.sfm.config import ReconstructConfig
-from scrpriors.sfm.features import SEED, FeatureCache
+from scrpriors.sfm.features import NETWORK_DEPTH, SEED, FeatureCache
 from scrpriors.sfm.inputs import ReconstructionInput
-from scrpriors.sfm.registration import Registration, register_images
+from scrpriors.sfm.registration import Registration, register_images, with_focal_factor
 from scrpriors.sfm.schedule import WarmupCooldown
 from scrpriors.sfm.training import TrainingPlan, train_head
 
@@ -40,6 +41,8 @@ class Seed:
     scoring_images: list[int]
     rate: float
     """Fraction of the scoring images registered."""
+    focal_factor: float = 1.0
+    """Focal length the seed was mapped and scored at, relative to the initial one."""
 
 
 def candidate_images(count: int, candidates: int, seed: int) -> list[int]:
@@ -54,20 +57,23 @@ def seed_depth(cache: FeatureCache, image: int, config: ReconstructConfig) -> to
         depth = cache.depth_n2[cache.rows_of([image]), SEED]
         if bool((depth > 0).any()):
             return depth
-    if config.seed_without_depth == "laplace":
+    if config.seed_without_depth == "network" and cache.network_n2 is not None:
+        return cache.network_n2[cache.rows_of([image]), NETWORK_DEPTH]
+    # An RGB-D image without valid depth falls back from the network (not loaded with depth) to the plane.
+    if config.seed_without_depth in ("network", "laplace"):
         return float(config.laplace_mu)
     return None
 
 
 def map_seed(image: int, inputs: ReconstructionInput, cache: FeatureCache, config: ReconstructConfig,
-             device: torch.device, seed: int) -> Head:
+             device: torch.device, seed: int, focal_factor: float = 1.0) -> Head:
     torch.manual_seed(seed)
     head = Head(torch.zeros(3)).to(device)
     depth = seed_depth(cache, image, config)
     plan = TrainingPlan(
         images=[image],
         world_to_cam_m44=np.eye(4)[None],
-        intrinsics=[inputs.frames[image].intrinsics],
+        intrinsics=[with_focal_factor(inputs.frames[image].intrinsics, focal_factor)],
         schedule=WarmupCooldown(
             config.min_lr,
             config.max_lr,
@@ -79,6 +85,7 @@ def map_seed(image: int, inputs: ReconstructionInput, cache: FeatureCache, confi
         structure="ace",
         prior=None if depth is None else DSACRGBDPrior(1.0),
         depth_m=depth,
+        network_depth_m2=None,
         tau=ROUND_TAU,
         refine_poses=False,
         refine_focal=False,
@@ -116,4 +123,31 @@ def choose_seed(
                     len(scoring))
         if best is None or rate > best.rate:
             best = Seed(image, head, registration, scoring, rate)
+    return best
+
+
+def search_focal(
+    seed: Seed,
+    inputs: ReconstructionInput,
+    cache: FeatureCache,
+    encoder: nn.Module,
+    config: ReconstructConfig,
+    ransac,
+    device: torch.device,
+) -> Seed:
+    """Map the chosen seed image again at each factor of `config.focal_search` times the
+    initial focal length, register the scoring images at that focal length, and keep the
+    focal length under which they gather the most inliers (the initial one on a tie)."""
+    best = seed
+    scoring = [inputs.frames[i] for i in seed.scoring_images]
+    for number, factor in enumerate(config.focal_search):
+        if factor == 1.0:
+            continue  # the seed itself was mapped and scored there
+        head = map_seed(seed.image, inputs, cache, config, device, config.seed * 1000 + 50 + number, factor)
+        registration = register_images(encoder, head, scoring, factor, ransac, device, desc=f"focal x{factor:g}")
+        rate = float(np.mean(registration.inliers_n > config.registration_confidence))
+        logger.info("focal %.1f px: %d inliers over the scoring images, %.1f %% registered",
+                    inputs.frames[0].intrinsics.fx * factor, int(registration.inliers_n.sum()), 100 * rate)
+        if int(registration.inliers_n.sum()) > int(best.registration.inliers_n.sum()):
+            best = Seed(seed.image, head, registration, seed.scoring_images, rate, factor)
     return best

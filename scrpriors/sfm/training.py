@@ -39,6 +39,8 @@ class TrainingPlan:
     prior: Prior | None
     depth_m: torch.Tensor | float | None
     """Depth handed to the loss as measured: per cache row, one value for every row, or None."""
+    network_depth_m2: torch.Tensor | None
+    """(rows, 2) the depth network's depth and scale per cache row of the images, or None."""
     tau: float | None
     """Fixed soft clamp of the reprojection error, or None for ACE's shrinking one."""
     refine_poses: bool
@@ -108,6 +110,7 @@ def train_head(head: Head, cache: FeatureCache, plan: TrainingPlan, device: torc
     pixels_n2 = cache.pixels_n2.to(device)
     view_n = cache.view_n.to(device)
     depth_rows = plan.depth_m.to(device) if isinstance(plan.depth_m, torch.Tensor) else None
+    network_rows = None if plan.network_depth_m2 is None else plan.network_depth_m2.to(device)
     geometry = _Geometry(cache, plan, device)
     head_optimizer = torch.optim.AdamW(head.parameters(), lr=plan.schedule.lr(0))
     pose_optimizer = torch.optim.AdamW(geometry.poses.parameters(), lr=plan.refinement_lr)
@@ -137,7 +140,8 @@ def train_head(head: Head, cache: FeatureCache, plan: TrainingPlan, device: torc
         elif isinstance(plan.depth_m, float):
             depth_b = torch.full((len(index),), plan.depth_m, device=device)
         batch: ScrBatch = make_batch(
-            coords_b3.float(), world_to_cam_b34, cam_to_world_b34, k_b33, pixels_n2[index], depth_b, iteration, total
+            coords_b3.float(), world_to_cam_b34, cam_to_world_b34, k_b33, pixels_n2[index], depth_b, iteration, total,
+            None if network_rows is None else network_rows[pick],
         )
         loss = mapping_loss(batch, plan.structure, plan.prior, plan.tau)
         check_finite(float(loss.detach()), iteration, what, DIVERGENCE_ADVICE)

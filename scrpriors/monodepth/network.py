@@ -1,0 +1,144 @@
+"""The depth network as a file and as a predictor: the shipped encoder (frozen) and a depth
+decoder, run on the image resized to INPUT_HEIGHT whatever resolution mapping uses.
+
+A depth network file holds the decoder's fp16 weights, its width, and the digest of the
+encoder it was trained on; it is refused with any other encoder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from scrpriors.atomic import write_atomically
+from scrpriors.geometry import Intrinsics
+from scrpriors.nets.depth_decoder import DepthDecoder, metric_depth_and_scale
+from scrpriors.nets.encoder import OUTPUT_STRIDE, SHIPPED, for_inference, load_encoder
+from scrpriors.nets.image_input import crop_to_stride, normalise, resize_to_short_side, to_gray
+from scrpriors.runtime import inference_context
+
+INPUT_WIDTH, INPUT_HEIGHT = 320, 240
+"""The network's training image size; at prediction the shorter side is resized to INPUT_HEIGHT."""
+FILE_FORMAT = 2
+SHIPPED_DEPTH = Path(__file__).resolve().parents[1] / "weights" / "depth.pt"
+"""The depth network that ships in the package, loaded by the name 'scrpriors'."""
+
+
+def save_depth_network(path: Path, decoder: DepthDecoder, encoder_sha256: str) -> Path:
+    payload = {
+        "format": FILE_FORMAT,
+        "what": "scrpriors depth network",
+        "decoder": {name: tensor.detach().cpu().half() for name, tensor in decoder.state_dict().items()},
+        "width": decoder.width,
+        "encoder_sha256": encoder_sha256,
+    }
+    return write_atomically(path, lambda tmp: torch.save(payload, tmp))
+
+
+def _read_decoder(path: Path) -> tuple[DepthDecoder, str]:
+    """The decoder in `path` and the digest of its encoder; a clear error naming the file otherwise."""
+    expected = "expected a depth network written by `scrpriors train-depth-network` (OUT/depth.pt)"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: depth network not found; pass 'scrpriors' (the shipped one) or {expected}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:
+        raise ValueError(f"{path}: not a torch file ({type(error).__name__}); {expected}") from error
+    if not isinstance(payload, dict) or payload.get("what") != "scrpriors depth network":
+        raise ValueError(f"{path}: not a depth network (an encoder or a map?); {expected}")
+    if payload.get("format") != FILE_FORMAT:
+        raise ValueError(f"{path}: depth network format {payload.get('format')}, this version reads {FILE_FORMAT}")
+    decoder = DepthDecoder(int(payload["width"]))
+    decoder.load_state_dict({name: tensor.float() for name, tensor in payload["decoder"].items()})
+    return decoder.eval(), str(payload["encoder_sha256"])
+
+
+@dataclass(frozen=True)
+class DepthPrediction:
+    depth_hw: np.ndarray
+    """(H, W) float32 metric depth at the original image's pixels."""
+    scale_hw: np.ndarray
+    """(H, W) float32 Laplace scale b of that depth, metres."""
+
+
+class DepthNetwork:
+    """Predicts metric depth and its uncertainty for an RGB image of known intrinsics."""
+
+    file_stamp: list | None
+    """[path, size, modification time] of the file it was read from, for resume fingerprints."""
+
+    def __init__(self, encoder: nn.Module, decoder: DepthDecoder, device: torch.device,
+                 file_stamp: list | None = None) -> None:
+        self.device = device
+        self.file_stamp = file_stamp
+        self.encoder = for_inference(encoder, device)
+        self.decoder = decoder.to(device).eval()
+
+    def predict_grid(self, rgb_hw3: np.ndarray, intrinsics: Intrinsics) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """(h, w) depth and scale at the network's stride-8 cells, and the input's resize factor."""
+        gray, resized = resize_to_short_side(to_gray(rgb_hw3), intrinsics, INPUT_HEIGHT)
+        gray = crop_to_stride(gray)
+        focal = torch.tensor([resized.fx], device=self.device)
+        with inference_context(self.device):
+            features = self.encoder(normalise(gray).to(self.device, memory_format=torch.channels_last))
+            output = self.decoder(features.float(), focal)
+        depth, _, scale = metric_depth_and_scale(output.float(), focal)
+        return depth[0], scale[0], resized.fx / intrinsics.fx
+
+    def predict(self, rgb_hw3: np.ndarray, intrinsics: Intrinsics) -> DepthPrediction:
+        """Depth and scale at every pixel of the image, interpolated between the cells."""
+        depth_hw, scale_hw, factor = self.predict_grid(rgb_hw3, intrinsics)
+        height, width = rgb_hw3.shape[:2]
+        rows, cols = depth_hw.shape
+        # Original pixel p lies at input pixel (p + 0.5) * factor - 0.5; cell j at input pixel 8j + 4.
+        u = ((np.arange(width) + 0.5) * factor - 0.5 - OUTPUT_STRIDE // 2) / OUTPUT_STRIDE
+        v = ((np.arange(height) + 0.5) * factor - 0.5 - OUTPUT_STRIDE // 2) / OUTPUT_STRIDE
+        grid_u = torch.from_numpy(u / max(cols - 1, 1) * 2 - 1).float()
+        grid_v = torch.from_numpy(v / max(rows - 1, 1) * 2 - 1).float()
+        grid = torch.stack(torch.meshgrid(grid_v, grid_u, indexing="ij")[::-1], dim=2)[None].to(self.device)
+        maps = torch.stack([depth_hw, scale_hw])[None]
+        sampled = F.grid_sample(maps, grid, mode="bilinear", padding_mode="border", align_corners=True)[0]
+        depth, scale = sampled.cpu().numpy().astype(np.float32)
+        return DepthPrediction(depth, scale)
+
+
+def predicted_maps(network: DepthNetwork, rgb_hw3: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """(H, W, 2) float16 depth and Laplace scale, compact enough to keep for every image."""
+    prediction = network.predict(rgb_hw3, intrinsics)
+    return np.stack([prediction.depth_hw, prediction.scale_hw], axis=2).astype(np.float16)
+
+
+def append_network_maps(depth: np.ndarray | None, network_hw2: np.ndarray | None) -> np.ndarray | None:
+    """Depth maps (H, W) or (H, W, C) with the network's two maps appended as the last
+    channels (resized to them by nearest neighbour), so that augmentation warps all alike."""
+    if network_hw2 is None:
+        return depth
+    maps = network_hw2.astype(np.float32)
+    if depth is None:
+        return maps
+    depth = depth[:, :, None] if depth.ndim == 2 else depth
+    if depth.shape[:2] != maps.shape[:2]:
+        maps = cv2.resize(maps, depth.shape[1::-1], interpolation=cv2.INTER_NEAREST)
+    return np.concatenate([depth, maps], axis=2)
+
+
+def load_depth_network(source: str | Path, device: torch.device) -> DepthNetwork:
+    """The depth network `source` ('scrpriors' for the shipped one, or a file) on the shipped
+    encoder, whichever encoder a map uses; refused when it was trained on other encoder weights."""
+    path = SHIPPED_DEPTH if str(source) == SHIPPED else Path(source)
+    decoder, trained_on = _read_decoder(path)
+    encoder, identity = load_encoder(SHIPPED)
+    if identity.sha256 != trained_on:
+        raise ValueError(
+            f"{path}: this depth network was trained on other encoder weights (digest {trained_on[:12]}) than the "
+            f"shipped encoder ({identity.sha256[:12]}); train one for these weights with "
+            "`scrpriors train-depth-network`"
+        )
+    stat = path.stat()
+    return DepthNetwork(encoder, decoder, device, [str(path), stat.st_size, stat.st_mtime_ns])
