@@ -10,11 +10,11 @@ with exact poses and depth (SYNTH_FRAMES frames of one loop round the room).
 
 Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor depth),
 optionally followed by options joined with '+': 'focal' (the focal length refined from
-0.7 x the diagonal instead of the calibrated one), 'plane' (the seed pulled to the Laplace
-prior's location, a plane, instead of the depth network's depth), 'far' (to ACE's 10 m
+0.7 x the diagonal instead of the calibrated one), 'network' (the seed pulled to the depth
+network's depth instead of the Laplace prior's location, a plane), 'far' (to ACE's 10 m
 initialisation) and 'colmap' (`--init colmap`: COLMAP's registration in place of the seed),
-e.g. 'mono-laplace+focal' or 'none+plane+focal'. 'none-focal' and 'none-far' are the rows
-of before the depth network: 'none+plane+focal' and 'none+far'. --colmap adds pycolmap (SIFT,
+e.g. 'mono-laplace+focal' or 'none+network+focal'. 'none-focal' and 'none-far', the names
+of earlier rows, are 'none+focal' and 'none+far'. --colmap adds pycolmap (SIFT,
 sequential matching, incremental mapping, focal fixed at the calibrated one) on the same
 images; --colmap-focal adds pycolmap with the focal length refined by its bundle adjustment
 from the same 0.7 x diagonal as 'none-focal' (does the sequence itself constrain the focal?).
@@ -51,8 +51,8 @@ from scrpriors.sfm.poses_file import PoseEntry, read_poses_file
 from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
-OPTIONS = ("focal", "plane", "far", "colmap")
-ALIASES = {"none-focal": "none+plane+focal", "none-far": "none+far"}
+OPTIONS = ("focal", "network", "far", "colmap")
+ALIASES = {"none-focal": "none+focal", "none-far": "none+far"}
 
 
 def parse_variant(variant: str) -> tuple[str, set[str]]:
@@ -112,7 +112,7 @@ def _row(evaluation, minutes: float) -> dict:
 
 def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path) -> dict:
     prior, options = parse_variant(variant)
-    seeding = "far" if "far" in options else "laplace" if "plane" in options else "network"
+    seeding = "far" if "far" in options else "network" if "network" in options else "laplace"
     init = "colmap" if "colmap" in options else "seed"
     config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding, init=init)
     source = replace(scene, calibrated=False) if "focal" in options else scene

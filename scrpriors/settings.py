@@ -89,3 +89,8 @@ def config_with_preset(config_type: type[Config], presets: dict[str, dict], pres
         raise ValueError(f"unknown settings: {', '.join(sorted(unknown))}")
     given = {k: v for k, v in overrides.items() if v is not None and k != "preset"}
     return dataclasses.replace(config_type(), **{**presets[preset], **given, "preset": preset})
+
+
+def plain_setting(value: Any) -> Any:
+    """A setting as it survives a checkpoint or a JSON record (tuples come back as lists)."""
+    return list(value) if isinstance(value, tuple) else value

@@ -50,6 +50,7 @@ def test_reconstruction_starts_from_the_exif_focal_else_from_the_diagonal(tmp_pa
     assert prepare_input(load_scene(plain)).frames[0].intrinsics.fx == pytest.approx(0.7 * 800)
 
 
+@pytest.mark.slow  # three seed mappings and their registrations
 def test_the_focal_search_keeps_the_candidate_nearest_the_truth(tmp_path):
     config = SynthConfig(mapping_frames=24, query_frames=0, points=1000, layout="rectangle", gaze="inward")
     room = synthesize_scene(7, tmp_path / "room", config).mapping

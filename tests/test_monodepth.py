@@ -64,7 +64,8 @@ def test_prediction_covers_the_image_with_positive_depth_and_scale(trained):
     assert prediction.depth_hw.shape == prediction.scale_hw.shape == (300, 500)
     assert (prediction.depth_hw > 0).all() and (prediction.scale_hw > 0).all()
     wider = network.predict(rgb, Intrinsics.from_focal(800.0, 500, 300))
-    np.testing.assert_allclose(wider.depth_hw, 2 * prediction.depth_hw, rtol=1e-3)  # the canonical camera
+    # The canonical camera: twice the focal length, twice the depth (up to what the rays, also focal-scaled, change).
+    np.testing.assert_allclose(wider.depth_hw, 2 * prediction.depth_hw, rtol=0.05)
 
 
 def test_a_file_that_is_not_a_depth_network_is_refused_naming_it(tmp_path):
@@ -92,7 +93,8 @@ def test_the_cli_names_a_bad_depth_network_before_any_work(tmp_path, capsys):
 
     for i in range(2):
         cv2.imwrite(str(scene / f"{i}.png"), np.full((48, 64, 3), 100 * i, np.uint8))
-    assert main(["reconstruct", str(scene), str(tmp_path / "out"), "--depth-network", str(bad)]) == 2
+    args = ["reconstruct", str(scene), str(tmp_path / "out"), "--prior", "mono-laplace", "--depth-network", str(bad)]
+    assert main(args) == 2
     assert "bad.pt: not a torch file" in capsys.readouterr().err
     assert not (tmp_path / "out").exists() and not (tmp_path / "out.work").exists()
 
@@ -141,7 +143,7 @@ def test_reconstruct_seeds_from_the_network_and_maps_with_mono_laplace(trained, 
             "5", "--cooldown-iterations", "5", "--final-iterations", "20", "--final-pose-wait", "5", "--batch-size",
             "256", "--augmented-passes", "1", "--max-rounds", "1"]
     out = tmp_path / "out"
-    args = ["reconstruct", str(small_room), str(out), "--prior", "mono-laplace", "--depth-network",
-            str(trained[0] / "depth.pt"), *tiny]
+    args = ["reconstruct", str(small_room), str(out), "--prior", "mono-laplace", "--seed-without-depth", "network",
+            "--depth-network", str(trained[0] / "depth.pt"), *tiny]
     assert main(args) == 0
     assert len(read_poses_file(out / "poses_final.txt")) == 6

@@ -220,7 +220,7 @@ def test_colmap_start_registers_a_textured_room_at_metric_scale(room, tmp_path):
 def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):
     out = tmp_path / "out"
     args = ["reconstruct", str(room), str(out), "--frames", "range:0:12", "--init", "colmap",
-            "--seed-without-depth", "laplace", "--registration-confidence", "50", *TINY_OPTIONS]
+            "--registration-confidence", "50", *TINY_OPTIONS]
     assert main(args) == 0
     entries = read_poses_file(out / "poses_final.txt")
     assert len(entries) == 12 and all(e.confidence > 0 for e in entries)

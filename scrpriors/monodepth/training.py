@@ -33,6 +33,7 @@ from scrpriors.pretrain.real_scenes import read_scans, select_scan_frames
 from scrpriors.pretrain.views import SceneViews, load_rooms
 from scrpriors.resumable import RunClock, check_finite, restore_torch_rng, torch_rng_state, warmup_then_linear_decay
 from scrpriors.runtime import autocast, inference_context
+from scrpriors.settings import plain_setting
 
 logger = logging.getLogger(__name__)
 
@@ -148,10 +149,10 @@ class _Run:
     def state(self, config: DepthTrainConfig) -> dict:
         return {"decoder": self.decoder.state_dict(), "optimizer": self.optimizer.state_dict(), "step": self.step,
                 "seconds": self.seconds, "history": self.history, "sessions": self.sessions,
-                "data": {name: _plain(getattr(config, name)) for name in DATA_SETTINGS}, **torch_rng_state()}
+                "data": {name: plain_setting(getattr(config, name)) for name in DATA_SETTINGS}, **torch_rng_state()}
 
     def restore(self, state: dict, config: DepthTrainConfig, path: Path) -> None:
-        changed = [name for name in DATA_SETTINGS if state["data"].get(name) != _plain(getattr(config, name))]
+        changed = [name for name in DATA_SETTINGS if state["data"].get(name) != plain_setting(getattr(config, name))]
         if changed:
             raise ValueError(
                 f"{path}: written by a run with other {', '.join('--' + n.replace('_', '-') for n in changed)}; "
@@ -162,11 +163,6 @@ class _Run:
         self.step, self.seconds = state["step"], state["seconds"]
         self.history, self.sessions = state["history"], state["sessions"]
         restore_torch_rng(state)
-
-
-def _plain(value: object) -> object:
-    """A setting as it survives a checkpoint (tuples come back as lists)."""
-    return list(value) if isinstance(value, tuple) else value
 
 
 def _record(run: _Run, config: DepthTrainConfig, scans: list[SceneViews], encoder_sha256: str) -> dict:
@@ -186,7 +182,7 @@ def _record(run: _Run, config: DepthTrainConfig, scans: list[SceneViews], encode
             "image_size": [config.width, config.height],
             "seven_scenes_used": any(layout in SEVEN_SCENES_LAYOUTS for layout in layouts),
         },
-        "config": {name: _plain(value) for name, value in asdict(config).items()},
+        "config": {name: plain_setting(value) for name, value in asdict(config).items()},
         "validation": run.history[-1] if run.history else None,
         "validation_at_start": run.history[0] if run.history else None,
         "runs": run.sessions,
@@ -203,7 +199,7 @@ def _new_session(run: _Run, config: DepthTrainConfig, device: torch.device, argu
         "from_step": run.step,
         "to_step": run.step,
         "wall_time_hours": 0.0,
-        "config": {name: _plain(value) for name, value in asdict(config).items()},
+        "config": {name: plain_setting(value) for name, value in asdict(config).items()},
     }
 
 

@@ -46,6 +46,7 @@ from scrpriors.resumable import (
     warmup_then_linear_decay,
 )
 from scrpriors.runtime import autocast
+from scrpriors.settings import plain_setting
 
 logger = logging.getLogger(__name__)
 
@@ -136,7 +137,7 @@ class _Run:
             "optimizer": self.optimizer.state_dict(),
             "rng_by_rank": rng_by_rank,
             "origin": self.origin,
-            "data": {name: _plain(getattr(self.config, name)) for name in DATA_SETTINGS},
+            "data": {name: plain_setting(getattr(self.config, name)) for name in DATA_SETTINGS},
         }
 
     def restore(self, state: dict, path: Path) -> None:
@@ -148,7 +149,7 @@ class _Run:
                 "or start in a new --out folder"
             )
         for name, value in state["data"].items():
-            if _plain(getattr(self.config, name)) != value:
+            if plain_setting(getattr(self.config, name)) != value:
                 raise ValueError(
                     f"{path}: this run was trained with {name} = {value}, not {getattr(self.config, name)}; "
                     f"resume with --{name.replace('_', '-')} {value} or start in a new --out folder"
@@ -164,11 +165,6 @@ class _Run:
         restore_torch_rng(rng)
         for group, peak in zip(self.optimizer.param_groups, (self.config.lr, self.config.head_lr), strict=True):
             group["peak"] = peak
-
-
-def _plain(value: object) -> object:
-    """A setting as it survives a checkpoint (tuples come back as lists)."""
-    return list(value) if isinstance(value, tuple) else value
 
 
 def _features(encoder: Encoder, pairs: list[Pair], device: torch.device) -> torch.Tensor:
@@ -261,7 +257,7 @@ def _new_session(run: _Run, config: PretrainConfig, device: torch.device, argume
             "steps": config.steps,
             "shape": "linear warm-up, then linear decay to 0 at 'steps'",
         },
-        "config": {name: _plain(value) for name, value in asdict(config).items()},
+        "config": {name: plain_setting(value) for name, value in asdict(config).items()},
     }
 
 
@@ -302,7 +298,7 @@ def _record(run: _Run, scenes: list[SceneViews], config: PretrainConfig) -> dict
             "photographs": list(PHOTOS),
             "seven_scenes_used": any(scan["layout"] in SEVEN_SCENES_LAYOUTS for scan in scans),
         },
-        "config": {name: _plain(value) for name, value in asdict(config).items()},
+        "config": {name: plain_setting(value) for name, value in asdict(config).items()},
         "validation": run.history[-1] if run.history else None,
         "validation_at_start": run.history[0] if run.history else None,
         "runs": run.sessions,

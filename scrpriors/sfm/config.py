@@ -9,7 +9,7 @@ from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.encoder import SHIPPED
 from scrpriors.settings import check_order, check_settings, config_with_preset, setting
 
-SEEDS_WITHOUT_DEPTH = ("network", "laplace", "far")
+SEEDS_WITHOUT_DEPTH = ("laplace", "network", "far")
 """Seeding without measured depth: 'network' pulls the seed image's coordinates to the depth
 network's prediction (ACE0 uses ZoeDepth there); 'laplace' to the Laplace depth prior's
 location along each ray, a plane; 'far' to ACE's initialisation point 10 m along it."""
@@ -46,9 +46,10 @@ class ReconstructConfig:
     )
     refine_poses: bool = setting(True, "refine the poses of the mapped images while mapping (ACE0's MLP)")
     seed_without_depth: str = setting(
-        "network",
-        "seeding without measured depth: 'network' (the depth network's depth), 'laplace' (a plane at the "
-        "prior's location) or 'far' (ACE's 10 m)",
+        "laplace",
+        "seeding without measured depth: 'laplace' (a plane at the prior's location), 'network' (the depth "
+        "network's depth; registered fewer images than the plane on RedKitchen, docs/results.md) or 'far' "
+        "(ACE's 10 m)",
         choices=SEEDS_WITHOUT_DEPTH,
     )
     depth_network: str = setting(

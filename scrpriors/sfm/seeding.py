@@ -114,16 +114,24 @@ def choose_seed(
     scoring = sorted(int(i) for i in rng.permutation(len(inputs))[: config.seed_scoring_images])
     best: Seed | None = None
     for number, image in enumerate(candidate_images(len(inputs), config.seed_candidates, config.seed)):
-        head = map_seed(image, inputs, cache, config, device, config.seed * 1000 + number)
-        registration = register_images(
-            encoder, head, [inputs.frames[i] for i in scoring], 1.0, ransac, device, desc=f"score seed {number}"
-        )
-        rate = float(np.mean(registration.inliers_n > config.registration_confidence))
-        logger.info("seed candidate %s registers %.1f %% of %d images", inputs.frames[image].name, 100 * rate,
+        seed = _scored_seed(image, scoring, 1.0, config.seed * 1000 + number, inputs, cache, encoder, config,
+                            ransac, device)
+        logger.info("seed candidate %s registers %.1f %% of %d images", inputs.frames[image].name, 100 * seed.rate,
                     len(scoring))
-        if best is None or rate > best.rate:
-            best = Seed(image, head, registration, scoring, rate)
+        if best is None or seed.rate > best.rate:
+            best = seed
     return best
+
+
+def _scored_seed(image: int, scoring: list[int], focal_factor: float, training_seed: int,
+                 inputs: ReconstructionInput, cache: FeatureCache, encoder: nn.Module, config: ReconstructConfig,
+                 ransac, device: torch.device) -> Seed:
+    """`image` mapped alone at `focal_factor` x the initial focal, and the scoring images registered at it."""
+    head = map_seed(image, inputs, cache, config, device, training_seed, focal_factor)
+    registration = register_images(encoder, head, [inputs.frames[i] for i in scoring], focal_factor, ransac, device,
+                                   desc=f"score {inputs.frames[image].name} at focal x{focal_factor:g}")
+    rate = float(np.mean(registration.inliers_n > config.registration_confidence))
+    return Seed(image, head, registration, scoring, rate, focal_factor)
 
 
 def search_focal(
@@ -139,15 +147,14 @@ def search_focal(
     initial focal length, register the scoring images at that focal length, and keep the
     focal length under which they gather the most inliers (the initial one on a tie)."""
     best = seed
-    scoring = [inputs.frames[i] for i in seed.scoring_images]
     for number, factor in enumerate(config.focal_search):
         if factor == 1.0:
             continue  # the seed itself was mapped and scored there
-        head = map_seed(seed.image, inputs, cache, config, device, config.seed * 1000 + 50 + number, factor)
-        registration = register_images(encoder, head, scoring, factor, ransac, device, desc=f"focal x{factor:g}")
-        rate = float(np.mean(registration.inliers_n > config.registration_confidence))
+        candidate = _scored_seed(seed.image, seed.scoring_images, factor, config.seed * 1000 + 50 + number, inputs,
+                                 cache, encoder, config, ransac, device)
+        inliers = int(candidate.registration.inliers_n.sum())
         logger.info("focal %.1f px: %d inliers over the scoring images, %.1f %% registered",
-                    inputs.frames[0].intrinsics.fx * factor, int(registration.inliers_n.sum()), 100 * rate)
-        if int(registration.inliers_n.sum()) > int(best.registration.inliers_n.sum()):
-            best = Seed(seed.image, head, registration, seed.scoring_images, rate, factor)
+                    inputs.frames[0].intrinsics.fx * factor, inliers, 100 * candidate.rate)
+        if inliers > int(best.registration.inliers_n.sum()):
+            best = candidate
     return best
