@@ -299,8 +299,9 @@ def _add_train_depth_network(commands: argparse._SubParsersAction) -> None:
         description="Render procedural rooms and read any real RGB-D scans given with --scenes (cached in "
         "OUT/views/), encode every view with the shipped encoder (frozen) once, and train a depth decoder on "
         "those features: metric depth for a canonical camera (an L1 loss on log depth) and a Laplace "
-        "scale (the likelihood of that error). Writes OUT/checkpoint.pt, the network OUT/depth.pt (for --depth-network) and its record "
-        "OUT/depth.json at every checkpoint; running the same command again resumes.",
+        "scale (the likelihood of that error). Writes OUT/checkpoint.pt, the network OUT/depth.pt (for "
+        "--depth-network) and its record OUT/depth.json at every checkpoint; running the same command again "
+        "resumes.",
     )
     train.add_argument(
         "--out", type=Path, default=Path("scrpriors-depth"), help="run folder (default: scrpriors-depth)"
