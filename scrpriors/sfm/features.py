@@ -95,7 +95,7 @@ def build_feature_cache(
     `depth_network`, its depth and scale at every feature as well."""
     rng = np.random.default_rng(seed)
     count = len(inputs)
-    with_depth = inputs.has_depth or any(d is not None for d in inputs.seed_depth)
+    with_depth = inputs.has_seeding_depth
     network_maps = None
     if depth_network is not None:
         frames = tqdm(inputs.frames, desc="depth network", unit="img", leave=False, disable=None)

@@ -30,6 +30,11 @@ class ReconstructionInput:
     def has_depth(self) -> bool:
         return all(frame.depth is not None for frame in self.frames)
 
+    @property
+    def has_seeding_depth(self) -> bool:
+        """Measured or --seed-depth depth to seed from."""
+        return self.has_depth or any(d is not None for d in self.seed_depth)
+
 
 def _depth_candidates(image: Path, folder: Path) -> list[Path]:
     stem = image.stem

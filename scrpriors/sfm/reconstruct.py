@@ -159,8 +159,7 @@ def _depth_network(inputs: ReconstructionInput, config: ReconstructConfig, prior
                    device: torch.device) -> DepthNetwork | None:
     """The depth network, where the seed (or COLMAP's metric scale) or the prior uses it: the
     seed when no image has measured or seeding depth."""
-    measured_seed = inputs.has_depth or any(d is not None for d in inputs.seed_depth)
-    seeds_from_network = config.seed_without_depth == "network" and not measured_seed
+    seeds_from_network = config.seed_without_depth == "network" and not inputs.has_seeding_depth
     # COLMAP's start uses the network for its metric scale where the seed would have.
     if seeds_from_network or (prior is not None and prior.needs_network_depth):
         return load_depth_network(config.depth_network, device)
