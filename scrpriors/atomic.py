@@ -9,6 +9,8 @@ import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from scrpriors.output_paths import check_new_folder
+
 
 def _permissions(full: int) -> int:
     """`full` less the process umask: what open() or mkdir() would have given.
@@ -41,12 +43,23 @@ def write_text_atomically(path: Path, text: str) -> Path:
     return write_atomically(path, lambda tmp: tmp.write_text(text))
 
 
+def _missing_folders(path: Path) -> list[Path]:
+    """The ancestors of `path` that do not exist yet, deepest first."""
+    missing = []
+    for parent in path.parents:
+        if parent.exists():
+            break
+        missing.append(parent)
+    return missing
+
+
 @contextlib.contextmanager
-def atomic_folder(path: Path) -> Iterator[Path]:
-    """Yield a staging folder beside `path`, renamed to `path` only if the block succeeds."""
-    path = Path(path)
-    if path.exists():
-        raise FileExistsError(f"{path}: already exists; choose a new output folder")
+def atomic_folder(path: Path, what: str) -> Iterator[Path]:
+    """Yield a staging folder beside `path` (a new folder, `what` in messages), renamed to
+    `path` only if the block succeeds; if it fails, nothing is left, not even the parent
+    folders made for it."""
+    path = check_new_folder(Path(path), what)
+    made = _missing_folders(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     try:
@@ -55,4 +68,7 @@ def atomic_folder(path: Path) -> Iterator[Path]:
         os.replace(staging, path)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
+        for folder in made:
+            with contextlib.suppress(OSError):  # not empty: something else was written there meanwhile
+                folder.rmdir()
         raise

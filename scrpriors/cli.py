@@ -15,6 +15,7 @@ from pathlib import Path
 from scrpriors.cli_config import add_config_options, config_overrides
 from scrpriors.data.loader import LAYOUTS, load_scene
 from scrpriors.data.scene import Scene
+from scrpriors.data.seven_scenes import SPLITS
 from scrpriors.data.synthetic.generate import SynthConfig
 from scrpriors.demo import DemoConfig
 from scrpriors.localize.localizer import LocalizeConfig
@@ -38,7 +39,10 @@ SCENE_HELP = (
 
 def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> None:
     parser.add_argument(
-        "--split", default=default_split, help=f"7-Scenes split, train or test (default: {default_split})"
+        "--split",
+        default=default_split,
+        choices=SPLITS,
+        help=f"7-Scenes split, train or test; other layouts have none (default: {default_split})",
     )
     parser.add_argument(
         "--frames",
@@ -421,9 +425,12 @@ def _run_reconstruct(args: argparse.Namespace) -> None:
         f"{result.registered} of {result.images} images registered in {len(result.rounds) - 2} rounds, "
         f"focal {result.focal:.1f} px, {result.seconds / 60:.1f} min; written to {result.out}"
     )
-    if result.registered <= 1:
+    if result.registered == 0:
+        print("no image registered, not even the seed: poses_final.txt lists every image with its best pose and "
+              "inlier count. Try the camera's --focal, another --seed or more overlapping images")
+    elif result.registered == 1:
         print("nothing registered beyond the seed: poses_final.txt lists every image with its best pose and inlier "
-              "count, none above --registration-confidence")
+              "count")
 
 
 def _run_evaluate_poses(args: argparse.Namespace) -> None:
@@ -458,14 +465,13 @@ def _run_convert(args: argparse.Namespace) -> None:
 
 
 def _run_synth(args: argparse.Namespace) -> None:
-    from tqdm import tqdm
-
     from scrpriors.data.synthetic.generate import synthesize_scene
+    from scrpriors.progress import track
 
     config = replace(SynthConfig(), **config_overrides(args, SynthConfig))
     check_output_folder(args.out, "the scenes")
     seeds = range(args.first_seed, args.first_seed + args.scenes)
-    for seed in tqdm(seeds, desc="scenes", unit="scene", disable=None):
+    for seed in track(seeds, desc="scenes", unit="scene"):
         folder = args.out / f"scene-{seed:04d}"
         if folder.exists():
             print(f"{folder} exists; skipped")

@@ -28,6 +28,11 @@ class WorkFolder:
 
     def __init__(self, output: Path, fingerprint: str) -> None:
         self.folder = work_folder_of(output)
+        if self.folder.exists() and not self.folder.is_dir():
+            raise NotADirectoryError(
+                f"{self.folder}: is a file, where this run keeps what an interrupted run needs to resume; "
+                "move or delete it"
+            )
         stamp = self.folder / "fingerprint.txt"
         if self.folder.exists() and (not stamp.is_file() or stamp.read_text() != fingerprint):
             logger.warning("%s: left by a run with other inputs or settings; starting afresh", self.folder)

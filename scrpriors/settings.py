@@ -69,6 +69,12 @@ def check_settings(config: Any) -> None:
             raise ValueError(f"{option_name(field.name)} {problem}; got {value!r}")
 
 
+def changed_settings(config: Any, names: tuple[str, ...]) -> list[str]:
+    """Those of `names` that are fields of `config` holding a value other than their default."""
+    defaults = {f.name: f.default for f in dataclasses.fields(config)}
+    return [n for n in names if n in defaults and getattr(config, n) != defaults[n]]
+
+
 def check_order(config: Any, low: str, high: str) -> None:
     """Refuse a config whose field `low` exceeds its field `high`."""
     if getattr(config, low) > getattr(config, high):

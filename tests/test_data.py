@@ -24,8 +24,7 @@ def test_seven_scenes_original_layout_splits(data_dir):
 def test_depth_registration_moves_a_patch_where_the_extrinsic_puts_it():
     """A near square (1 m) before a wall (3 m) in the depth image must appear in the RGB
     image where projecting its 3D points with d_to_rgb and f = 525 puts them."""
-    from scrpriors.data.registration import register_depth
-    from scrpriors.data.scene import DepthRegistration
+    from scrpriors.data.registration import DepthRegistration, register_depth
     from scrpriors.geometry import Intrinsics
 
     depth_k, rgb_k = Intrinsics.from_focal(585, 640, 480), Intrinsics.from_focal(525, 640, 480)

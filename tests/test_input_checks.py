@@ -106,6 +106,19 @@ def test_truncated_jpeg_is_an_error_naming_it(tmp_path):
         (["map", "{scene}", "{tmp}/m.pt", "--encoder", "{tmp}/garbage.bin"], "garbage.bin: not a torch weights"),
         (["map", "{scene}", "{tmp}/m.pt", "--encoder", "{tmp}/a_map.pt"], "a_map.pt: holds no encoder weights"),
         (["map", "{scene}", "{tmp}/folder"], "folder: is a folder; give the map a file path"),
+        (["map", "{scene}", "{tmp}/m.pt", "--aug-scale-min", "0.001"],
+         "--aug-scale-min 0.001: the smallest rescaled image would be 0.5 px on its shorter side"),
+        (["map", "{scene}", "{tmp}/w.pt"], "w.pt.work: is a file, where this run keeps"),
+        (["map", "{scene}", "{tmp}/m.pt", "--laplace-b", "0.3"],
+         "--laplace-b does not apply to --prior none; it is read by --prior laplace-nll or --prior laplace-wd"),
+        (["map", "{scene}", "{tmp}/m.pt", "--prior", "rgbd-laplace", "--laplace-b", "0.3"],
+         "--laplace-b does not apply to --prior rgbd-laplace"),
+        (["map", "{scene}", "{tmp}/m.pt", "--prior", "laplace-nll", "--diffusion-prior", "{tmp}/d.pt"],
+         "--diffusion-prior does not apply to --prior laplace-nll; it is read by --prior diffusion"),
+        (["map", "{scene}", "{tmp}/m.pt", "--prior-weight", "2"], "--prior-weight does not apply to --prior none"),
+        (["reconstruct", "{scene}", "{tmp}/r", "--depth-network", "{tmp}/d.pt"],
+         "--depth-network does not apply to --prior none; it is read by --prior mono-laplace"),
+        (["reconstruct", "{scene}", "{tmp}/w"], "w.work: is a file, where this run keeps"),
         (["map", "{scene}", "{tmp}/garbage.bin/m.pt"], "garbage.bin is a file and not a folder"),
         (["map", "{scene}", "{tmp}/m.pt", "--layout", "7scenes"], "does not look like --layout 7scenes"),
         (["map", "{scene}", "{tmp}/m.pt", "--prior", "laplace-nll", "--depth-prior", "{tmp}/zero_b.json"],
@@ -136,6 +149,8 @@ def test_bad_options_and_paths_are_refused_before_any_work(args, message, tmp_pa
     scene = _ace_split(tmp_path / "scene")
     (tmp_path / "garbage.bin").write_bytes(b"not a pickle at all")
     (tmp_path / "folder").mkdir()
+    (tmp_path / "w.pt.work").write_text("a file where a work folder goes")
+    (tmp_path / "w.work").write_text("a file where a work folder goes")
     torch.save({"format": "scrpriors-map", "head": {}}, tmp_path / "a_map.pt")
     zero_b = {"format": "scrpriors-depth-prior", "mu": 2.0, "b": 0, "num_depths": 10, "sources": ["x"]}
     (tmp_path / "zero_b.json").write_text(json.dumps(zero_b))
@@ -160,6 +175,7 @@ def test_bad_options_and_paths_are_refused_before_any_work(args, message, tmp_pa
         (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--inlier-threshold", "-1"], "argument --inlier-threshold"),
         (["evaluate-poses", "{tmp}/p.txt", "{tmp}", "--min-confidence", "-5"], "argument --min-confidence"),
         (["synth", "{tmp}/rooms", "--scenes", "two"], "argument --scenes: invalid integer value: 'two'"),
+        (["convert", "{tmp}", "{tmp}/split", "--split", "bogus"], "argument --split: invalid choice: 'bogus'"),
     ],
 )
 def test_counts_seeds_and_thresholds_out_of_range_are_refused_by_the_parser(args, message, tmp_path, capsys):

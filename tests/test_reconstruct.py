@@ -179,12 +179,12 @@ TINY_OPTIONS = [
 ]
 
 
-def test_nothing_registered_beyond_the_seed_still_writes_every_pose(room, tmp_path, capsys):
+def test_nothing_registered_still_writes_every_pose(room, tmp_path, capsys):
     out = tmp_path / "out"
     args = ["reconstruct", str(room), str(out), "--frames", "range:0:4", "--prior", "laplace-nll",
             "--registration-confidence", "1000000", *TINY_OPTIONS]
     assert main(args) == 0
-    assert "nothing registered beyond the seed" in capsys.readouterr().out
+    assert "no image registered, not even the seed" in capsys.readouterr().out
     entries = read_poses_file(out / "poses_final.txt")
     # Every image keeps its pose and real inlier count, though none reaches the threshold.
     assert len(entries) == 4 and all(0 < e.confidence < 1_000_000 for e in entries)

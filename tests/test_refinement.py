@@ -98,14 +98,14 @@ def test_pose_and_focal_refinement_shrink_a_perturbation(monkeypatch):
     train_head(head, cache, _plan(true_world_to_cam, K, False, 300, 0), torch.device("cpu"))
 
     perturbed_cam_to_world = [cam_to_world[0]] + [_perturbed(p, rng) for p in cam_to_world[1:]]
-    start = np.array([pose_errors(p, t) for p, t in zip(perturbed_cam_to_world, cam_to_world)])
+    start = np.array([pose_errors(p, t) for p, t in zip(perturbed_cam_to_world, cam_to_world, strict=True)])
     wrong_focal = Intrinsics.from_focal(K.fx * 1.03, K.width, K.height)
     perturbed = np.stack([invert_pose(p) for p in perturbed_cam_to_world])
     # The head stays as trained on the true poses (learning rate 0), so only refinement can
     # lower the reprojection error.
     outcome = train_head(head, cache, _plan(perturbed, wrong_focal, True, 600, 1, 0.0), torch.device("cpu"))
     refined = [invert_pose(p) for p in outcome.world_to_cam_m44]
-    end = np.array([pose_errors(p, t) for p, t in zip(refined, cam_to_world)])
+    end = np.array([pose_errors(p, t) for p, t in zip(refined, cam_to_world, strict=True)])
     assert end[1:, 0].mean() < 0.5 * start[1:, 0].mean(), (start, end)
     assert end[1:, 1].mean() < 0.5 * start[1:, 1].mean(), (start, end)
     assert abs(outcome.focal_factor * 1.03 - 1.0) < 0.5 * 0.03

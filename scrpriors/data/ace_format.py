@@ -19,7 +19,6 @@ from scrpriors.data.images import IMAGE_SUFFIXES, image_size, write_depth_mm
 from scrpriors.data.poses_io import read_cam_to_world, read_intrinsics, write_cam_to_world
 from scrpriors.data.scene import DatasetError, DepthSource, Frame, Scene
 from scrpriors.geometry import Intrinsics
-from scrpriors.output_paths import check_new_folder
 
 
 def is_ace_split(folder: Path) -> bool:
@@ -114,8 +113,7 @@ def write_ace_split(scene: Scene, folder: Path) -> Path:
     """
     if not scene.has_poses:
         raise DatasetError(f"{scene.root}: every frame needs a pose to be written as an ACE split")
-    check_new_folder(folder, "the ACE split")
-    with atomic_folder(folder) as staging:
+    with atomic_folder(folder, "the ACE split") as staging:
         make_split_folders(staging, scene.has_depth)
         digits = max(6, len(str(len(scene))))
         for i, frame in enumerate(scene.frames):

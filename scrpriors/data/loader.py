@@ -80,28 +80,14 @@ def detect_layout(folder: Path) -> str:
 
 def _check_consistent(scene: Scene) -> None:
     """Refuse depth for only some frames (a convert or an RGB-D prior would silently drop it
-    all); warn about images of different sizes, which are read each with its intrinsics."""
+    all). Images of different sizes are for each command to judge (`map` uses each with its
+    own intrinsics; `reconstruct`, sharing one camera, refuses them)."""
     with_depth = sum(frame.depth is not None for frame in scene.frames)
     if 0 < with_depth < len(scene):
         missing = next(frame for frame in scene.frames if frame.depth is None)
         raise DatasetError(
             f"{scene.root}: {missing.name} has no depth map, while {with_depth} of {len(scene)} frames have one; "
             "add the missing depth maps or remove those frames"
-        )
-    first = scene.frames[0].intrinsics
-    other = next(
-        (f for f in scene.frames if (f.intrinsics.width, f.intrinsics.height) != (first.width, first.height)), None
-    )
-    if other is not None:
-        logger.warning(
-            "%s: %s is %dx%d but %s is %dx%d; each image is used with its own intrinsics",
-            scene.root,
-            other.name,
-            other.intrinsics.width,
-            other.intrinsics.height,
-            scene.frames[0].name,
-            first.width,
-            first.height,
         )
 
 
@@ -122,6 +108,8 @@ def load_scene(
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetError(f"{folder}: no such folder")
+    if split not in seven_scenes.SPLITS:
+        raise DatasetError(f"split {split!r}: choose one of {', '.join(seven_scenes.SPLITS)}")
     listed = None if pose_list is None else read_pose_list(Path(pose_list))
     if layout not in LAYOUTS:
         raise DatasetError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from scrpriors.geometry import Intrinsics, backproject
 
-if TYPE_CHECKING:
-    from scrpriors.data.scene import DepthRegistration
+
+@dataclass(frozen=True)
+class DepthRegistration:
+    """How to map a depth image taken by another sensor onto the RGB image."""
+
+    depth_intrinsics: Intrinsics
+    depth_to_rgb: np.ndarray = field(repr=False)
+    """4x4 transform of points from the depth camera frame to the RGB camera frame."""
 
 
 def register_depth(depth_m: np.ndarray, registration: DepthRegistration, rgb: Intrinsics) -> np.ndarray:

@@ -16,7 +16,8 @@ import numpy as np
 
 from scrpriors.data.images import image_size
 from scrpriors.data.poses_io import cam_to_world_from, read_intrinsics, read_matrix
-from scrpriors.data.scene import DatasetError, DepthRegistration, DepthSource, Frame, Scene
+from scrpriors.data.registration import DepthRegistration
+from scrpriors.data.scene import DatasetError, DepthSource, Frame, Scene
 
 logger = logging.getLogger(__name__)
 

@@ -8,20 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from scrpriors.data.images import read_depth_mm, read_rgb
+from scrpriors.data.registration import DepthRegistration, register_depth
 from scrpriors.geometry import Intrinsics
 
 
 class DatasetError(ValueError):
     """A dataset folder or file that cannot be read as asked; the message names it."""
-
-
-@dataclass(frozen=True)
-class DepthRegistration:
-    """How to map a depth image taken by another sensor onto the RGB image."""
-
-    depth_intrinsics: Intrinsics
-    depth_to_rgb: np.ndarray = field(repr=False)
-    """4x4 transform of points from the depth camera frame to the RGB camera frame."""
 
 
 @dataclass(frozen=True)
@@ -59,8 +51,6 @@ class Frame:
         depth_m = read_depth_mm(self.depth.path).astype(np.float32) / 1000.0
         if self.depth.registration is None:
             return depth_m
-        from scrpriors.data.registration import register_depth
-
         return register_depth(depth_m, self.depth.registration, onto or self.intrinsics)
 
 

@@ -15,7 +15,8 @@ import numpy as np
 
 from scrpriors.data.images import image_size
 from scrpriors.data.poses_io import read_cam_to_world, read_intrinsics, read_matrix
-from scrpriors.data.scene import DatasetError, DepthRegistration, DepthSource, Frame, Scene
+from scrpriors.data.registration import DepthRegistration
+from scrpriors.data.scene import DatasetError, DepthSource, Frame, Scene
 from scrpriors.geometry import Intrinsics, invert_pose
 
 RGB_FOCAL = 525.0
@@ -60,12 +61,15 @@ def _color_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if _COLOR.match(p.name))
 
 
+SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
+SPLITS = tuple(SPLIT_FILES)
+
+
 def read_original_layout(folder: Path, split: str) -> Scene:
     """Frames of the sequences listed in TrainSplit.txt (split 'train') or TestSplit.txt."""
-    split_files = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
-    if split not in split_files:
+    if split not in SPLIT_FILES:
         raise DatasetError(f"{folder}: 7-Scenes split must be 'train' or 'test', got {split!r}")
-    split_file = folder / split_files[split]
+    split_file = folder / SPLIT_FILES[split]
     sequences = re.findall(r"sequence(\d+)", split_file.read_text())
     if not sequences:
         raise DatasetError(f"{split_file}: no 'sequenceN' lines found")

@@ -58,7 +58,7 @@ def evaluate_depth(
         check_new_folder(depth_out, "the depth maps")
     predictor = ScenePredictor(map_path, device=device)
     predicted, measured, network = [], [], []
-    with atomic_folder(depth_out) if depth_out else contextlib.nullcontext() as folder:
+    with atomic_folder(depth_out, "the depth maps") if depth_out else contextlib.nullcontext() as folder:
         for frame in tqdm(scene.frames, desc="depth", unit="img", leave=False, disable=None):
             pixels_n2, coords_n3, intrinsics = predictor.predict(frame)
             depth_n = camera_depth(coords_n3, frame.cam_to_world)

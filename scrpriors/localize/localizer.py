@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from scrpriors.data.scene import Frame, Scene
 from scrpriors.eval.metrics import AccuracySummary, summarise
@@ -22,6 +21,7 @@ from scrpriors.nets.encoder import for_inference, load_encoder
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import SHORT_SIDE, image_features
 from scrpriors.output_paths import check_output_file
+from scrpriors.progress import track
 from scrpriors.runtime import inference_context, resolve_device
 from scrpriors.settings import setting
 
@@ -165,7 +165,7 @@ def localize_scene(
             "(or has none); leave the option out"
         )
     results = []
-    for index, frame in enumerate(tqdm(scene.frames, desc="localize", unit="img", leave=False, disable=None)):
+    for index, frame in enumerate(track(scene.frames, desc="localize", unit="img")):
         start = time.perf_counter()
         pixels_n2, coords, intrinsics = predictor.predict_heads(frame, None if global_fd is None else global_fd[index])
         estimate = most_inliers(

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 from scrpriors.global_features.descriptor import POOLED
 from scrpriors.mapping.losses import LOSS_STRUCTURES
-from scrpriors.mapping.priors import PRIORS
-from scrpriors.nets.encoder import SHIPPED
+from scrpriors.mapping.priors import PRIORS, check_prior_settings
+from scrpriors.nets.encoder import OUTPUT_STRIDE, SHIPPED
 from scrpriors.nets.global_input import GLOBAL_NOISE_STD
 from scrpriors.nets.image_input import SHORT_SIDE
 from scrpriors.settings import check_order, check_settings, config_with_preset, option_name, setting
@@ -18,6 +18,8 @@ DEFAULT_ENCODER = SHIPPED
 
 HEADS = ("ace", "glace")
 """The head architectures `map --head` offers."""
+MIN_AUGMENTED_CELLS = 4
+"""Encoder cells the shorter side of the smallest rescaled mapping image must keep."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +101,15 @@ class MappingConfig:
         check_settings(self)
         check_order(self, "aug_scale_min", "aug_scale_max")
         check_order(self, "batch_size", "buffer_size")
+        check_prior_settings(self)
+        smallest_px = self.short_side * self.aug_scale_min
+        if smallest_px < MIN_AUGMENTED_CELLS * OUTPUT_STRIDE:
+            least = MIN_AUGMENTED_CELLS * OUTPUT_STRIDE / self.short_side
+            raise ValueError(
+                f"--aug-scale-min {self.aug_scale_min:g}: the smallest rescaled image would be {smallest_px:.1f} px "
+                f"on its shorter side, fewer than {MIN_AUGMENTED_CELLS} of the encoder's {OUTPUT_STRIDE}-px cells; "
+                f"choose at least {least:.3g} (or a larger --short-side)"
+            )
         if self.head != "glace":
             for name, default in (("global_features", POOLED), ("decoder_clusters", 1)):
                 if getattr(self, name) != default:

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from scrpriors.mapping.batch import ScrBatch
-from scrpriors.mapping.priors import Prior
+from scrpriors.mapping.prior_base import Prior
 from scrpriors.nets.diffusion import POINT_SCALE, Diffusion
 from scrpriors.runtime import autocast
 

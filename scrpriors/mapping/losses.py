@@ -7,7 +7,7 @@ import math
 import torch
 
 from scrpriors.mapping.batch import ScrBatch
-from scrpriors.mapping.priors import Prior
+from scrpriors.mapping.prior_base import Prior
 
 TAU_MAX = 50.0
 TAU_MIN = 1.0

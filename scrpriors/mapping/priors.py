@@ -9,36 +9,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
 from scrpriors.mapping.batch import ScrBatch
+from scrpriors.mapping.prior_base import Prior
+from scrpriors.settings import changed_settings, option_name
 
 PAPER_LAPLACE_MU = 1.73
 PAPER_LAPLACE_B = 0.6
 RGBD_BANDWIDTH = 0.1
 DSAC_RGBD_INLIER_DISTANCE = 0.1
 """Metres: samples this close to their depth-derived coordinate use the reprojection error."""
-
-
-class Prior:
-    """Base of all priors: `weight * loss(batch)`; claims no samples."""
-
-    needs_depth = False
-    needs_network_depth = False
-
-    def __init__(self, weight: float) -> None:
-        self.weight = weight
-
-    def loss(self, batch: ScrBatch) -> torch.Tensor:
-        raise NotImplementedError
-
-    def claimed_b(self, batch: ScrBatch) -> torch.Tensor | None:
-        """Samples this prior supervises exclusively, or None."""
-        return None
-
-    def __call__(self, batch: ScrBatch) -> torch.Tensor:
-        return self.weight * self.loss(batch)
 
 
 def laplace_nll(x: torch.Tensor, mu: torch.Tensor | float, b: torch.Tensor | float) -> torch.Tensor:
@@ -142,20 +125,40 @@ class PriorSpec:
     """Measured depth for every image."""
     needs_network_depth: bool = False
     """The depth network's prediction for every image."""
+    settings: tuple[str, ...] = ("prior_weight",)
+    """The config fields it reads (of PRIOR_SETTINGS)."""
 
 
+LAPLACE_SETTINGS = ("prior_weight", "laplace_mu", "laplace_b", "depth_prior")
 PRIORS: dict[str, PriorSpec] = {
-    "none": PriorSpec(0.0, "ace", "no prior: ACE's loss alone"),
-    "laplace-nll": PriorSpec(0.1, "probabilistic", "NLL of depth under Laplace(mu, b)"),
-    "laplace-wd": PriorSpec(0.1, "probabilistic", "Wasserstein distance of depths to Laplace(mu, b)"),
+    "none": PriorSpec(0.0, "ace", "no prior: ACE's loss alone", settings=()),
+    "laplace-nll": PriorSpec(0.1, "probabilistic", "NLL of depth under Laplace(mu, b)", settings=LAPLACE_SETTINGS),
+    "laplace-wd": PriorSpec(
+        0.1, "probabilistic", "Wasserstein distance of depths to Laplace(mu, b)", settings=LAPLACE_SETTINGS
+    ),
     "rgbd-laplace": PriorSpec(1.0, "probabilistic", "Laplace NLL centred at measured depth, b' = 0.1 m", True),
     "mono-laplace": PriorSpec(
         1.0, "probabilistic", "Laplace NLL centred at the depth network's depth, with its predicted scale",
-        needs_network_depth=True,
+        needs_network_depth=True, settings=("prior_weight", "depth_network"),
     ),
     "dsac-rgbd": PriorSpec(1.0, "ace", "DSAC* RGB-D baseline: distance to depth-derived coordinates", True),
-    "diffusion": PriorSpec(4000.0, "ace", "score of a point-cloud DDPM (--diffusion-prior), from 20% of training"),
+    "diffusion": PriorSpec(
+        4000.0, "ace", "score of a point-cloud DDPM (--diffusion-prior), from 20% of training",
+        settings=("prior_weight", "diffusion_prior"),
+    ),
 }
+PRIOR_SETTINGS = ("prior_weight", "laplace_mu", "laplace_b", "depth_prior", "diffusion_prior", "depth_network")
+"""Config fields that only a prior reads."""
+
+
+def check_prior_settings(config: Any, also_read: tuple[str, ...] = ()) -> None:
+    """Refuse a prior's setting changed from its default that `config.prior` does not read
+    (nor the rest of `config`'s command: `also_read`), naming the option and its priors."""
+    spec = PRIORS[config.prior]
+    for name in changed_settings(config, PRIOR_SETTINGS):
+        if name not in spec.settings and name not in also_read:
+            users = " or ".join(f"--prior {p}" for p, s in PRIORS.items() if name in s.settings)
+            raise ValueError(f"{option_name(name)} does not apply to --prior {config.prior}; it is read by {users}")
 
 
 def build_prior(name: str, weight: float | None, mu: float, b: float, diffusion_prior: str = "rooms") -> Prior | None:

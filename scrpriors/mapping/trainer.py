@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically
 from scrpriors.data.scene import DatasetError, Scene
@@ -25,7 +24,8 @@ from scrpriors.mapping.buffer import TrainingBuffer, build_buffer
 from scrpriors.mapping.clusters import kmeans
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
-from scrpriors.mapping.priors import PRIORS, Prior, build_prior
+from scrpriors.mapping.prior_base import Prior
+from scrpriors.mapping.priors import PRIORS, build_prior
 from scrpriors.monodepth.network import DepthNetwork, load_depth_network
 from scrpriors.nets.encoder import FEATURE_DIM, EncoderIdentity, for_inference, load_encoder
 from scrpriors.nets.global_input import head_input
@@ -33,6 +33,7 @@ from scrpriors.nets.head import GLACE_WIDTH, HEAD_WIDTH, Head
 from scrpriors.nets.image_input import image_features
 from scrpriors.output_paths import check_output_file
 from scrpriors.priors.depth_prior import load_depth_prior
+from scrpriors.progress import progress, track
 from scrpriors.resumable import WorkFolder, check_finite
 from scrpriors.runtime import autocast, resolve_device
 
@@ -125,6 +126,13 @@ def _check_scene(scene: Scene, prior: Prior | None) -> None:
             f"{scene.root}: this prior needs depth maps, but {missing} has none; "
             "use an RGB-only prior (laplace-nll, laplace-wd) or add depth/"
         )
+    first = scene.frames[0].intrinsics
+    other = next((f for f in scene.frames if (f.intrinsics.width, f.intrinsics.height) != (first.width, first.height)),
+                 None)
+    if other is not None:
+        logger.warning("%s: %s is %dx%d but %s is %dx%d; each image is used with its own intrinsics", scene.root,
+                       other.name, other.intrinsics.width, other.intrinsics.height, scene.frames[0].name,
+                       first.width, first.height)
     if prior is not None and prior.needs_depth:
         probes = [scene.frames[i] for i in np.linspace(0, len(scene) - 1, min(5, len(scene))).astype(int)]
         if not any((frame.load_depth_m() > 0).any() for frame in probes):
@@ -278,7 +286,7 @@ def _pooled_descriptors(
     pooled_fc = torch.cat(
         [
             pool(image_features(encoder, frame.load_rgb(), frame.intrinsics, device, config.short_side)[0]).cpu()
-            for frame in tqdm(scene.frames, desc="global descriptors", unit="img", leave=False, disable=None)
+            for frame in track(scene.frames, desc="global descriptors", unit="img")
         ]
     )
     projection = fit_pca(pooled_fc)
@@ -345,7 +353,7 @@ def _train_head(
     last_checkpoint = train_start = time.perf_counter()
     loss_value = float("nan")
     label = "mapping" if part.count == 1 else f"head {part.index + 1}/{part.count}"
-    progress = tqdm(total=config.iterations, initial=iteration, desc=label, unit="it", leave=False, disable=None)
+    bar = progress(config.iterations, label, "it", initial=iteration)
     try:
         while iteration < config.iterations:
             epoch, position = divmod(iteration, batches_per_epoch)
@@ -358,10 +366,10 @@ def _train_head(
             check_finite(loss_value, iteration, "mapping", DIVERGENCE_ADVICE)
             optimisation.step(loss)
             iteration += 1
-            progress.update(1)
+            bar.update(1)
             checkpoint_due = time.perf_counter() - last_checkpoint > config.checkpoint_seconds
             if iteration % 100 == 0:
-                progress.set_postfix(loss=f"{loss_value:.2f}")
+                bar.set_postfix(loss=f"{loss_value:.2f}")
             if checkpoint_due:
                 work.save(part.file(STATE), optimisation.state(iteration))
                 last_checkpoint = time.perf_counter()
@@ -369,7 +377,7 @@ def _train_head(
         work.save(part.file(STATE), optimisation.state(iteration))
         logger.warning("interrupted at iteration %d; checkpoint saved in %s", iteration, work.folder)
         raise
-    progress.close()
+    bar.close()
     head = head.cpu()
     if part.count > 1:
         work.save(part.file(HEAD), {"head": head.state_dict(), "loss": loss_value})

@@ -6,11 +6,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from tqdm import tqdm
 
 from scrpriors.data.scene import DatasetError, Frame
 from scrpriors.eval.depth_metrics import depth_metrics
 from scrpriors.monodepth.network import DepthNetwork
+from scrpriors.progress import track
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ def compare_with_plane(network: DepthNetwork, frames: list[Frame], plane_m: floa
     predicted: dict[str, list[np.ndarray]] = {"network": [], "plane": []}
     scaled: dict[str, list[np.ndarray]] = {"network": [], "plane": []}
     measured = []
-    for frame in tqdm(frames, desc="depth", unit="img", leave=False, disable=None):
+    for frame in track(frames, desc="depth", unit="img"):
         truth = frame.load_depth_m()[::pixel_step, ::pixel_step]
         valid = truth > 0
         if not valid.any():

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically, write_text_atomically
 from scrpriors.data.loader import SEVEN_SCENES_LAYOUTS, detect_layout
@@ -31,6 +30,7 @@ from scrpriors.nets.image_input import normalise
 from scrpriors.output_paths import check_output_file
 from scrpriors.pretrain.real_scenes import read_scans, select_scan_frames
 from scrpriors.pretrain.views import SceneViews, load_rooms
+from scrpriors.progress import progress
 from scrpriors.resumable import RunClock, check_finite, restore_torch_rng, torch_rng_state, warmup_then_linear_decay
 from scrpriors.runtime import autocast, inference_context
 from scrpriors.settings import plain_setting
@@ -79,7 +79,7 @@ def encode_views(scenes: list[SceneViews], encoder, variants: int, device: torch
     rng = np.random.default_rng(seed)
     features, depths, focals = [], [], []
     total = sum(len(scene.gray) for scene in scenes) * variants
-    progress = tqdm(total=total, desc=desc, unit="view", leave=False, disable=None)
+    bar = progress(total, desc, "view")
     centre = OUTPUT_STRIDE // 2
     with inference_context(device):
         for scene in scenes:
@@ -94,8 +94,8 @@ def encode_views(scenes: list[SceneViews], encoder, variants: int, device: torch
                     features.append(feature_map.half().cpu())
                     depths.append(torch.from_numpy(depth[centre::OUTPUT_STRIDE, centre::OUTPUT_STRIDE].copy()))
                     focals.append(float(scene.intrinsics_f4[frame, 0]))
-                    progress.update()
-    progress.close()
+                    bar.update()
+    bar.close()
     return EncodedViews(torch.stack(features), torch.stack(depths), torch.tensor(focals, dtype=torch.float32))
 
 
@@ -246,7 +246,7 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
         write_text_atomically(out / "depth.json", json.dumps(_record(run, config, scans, identity.sha256), indent=2)
                               + "\n")
 
-    progress = tqdm(total=config.steps, initial=run.step, desc="depth network", unit="step", disable=None)
+    bar = progress(config.steps, "depth network", "step", initial=run.step, leave=True)
     run.decoder.train()
     while run.step < config.steps:
         factor = warmup_then_linear_decay(run.step, config.warmup_steps, config.steps)
@@ -261,9 +261,9 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
         loss.backward()
         run.optimizer.step()
         run.step += 1
-        progress.update()
+        bar.update()
         if run.step % 50 == 0:
-            progress.set_postfix(loss=f"{loss.item():.3f}")
+            bar.set_postfix(loss=f"{loss.item():.3f}")
         if held_out_seeds and (run.step % config.validate_every == 0 or run.step == config.steps):
             run.history.append({"step": run.step, "loss": loss.item(), **depth_errors(run.decoder, held_out, device)})
             logger.info("validation %s", run.history[-1])
@@ -272,7 +272,7 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
             if clock.out_of_time() and run.step < config.steps:
                 logger.warning("stopping at step %d after --max-minutes; run again to resume", run.step)
                 break
-    progress.close()
+    bar.close()
     if not (out / "depth.pt").is_file():
         save()
     return DepthTrainResult(out / "depth.pt", out / "depth.json", run.step, run.history[-1] if run.history else {})

@@ -25,7 +25,7 @@ def sample_prior(prior: str, out: Path, count: int, points: int, seed: int, devi
     with autocast(device):
         drawn = Diffusion().to(device).sample(model, (count, 3, points), generator)
     clouds = [cloud.T.cpu().numpy() / POINT_SCALE for cloud in drawn]
-    with atomic_folder(out) as folder:
+    with atomic_folder(out, "the samples") as folder:
         grey = np.full((points, 3), 160, np.uint8)
         for i, cloud in enumerate(clouds):
             write_ply(folder / f"sample-{i:02d}.ply", cloud.astype(np.float32), grey)

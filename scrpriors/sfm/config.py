@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scrpriors.mapping.priors import PRIORS
+from scrpriors.mapping.priors import PRIORS, check_prior_settings
 from scrpriors.nets.encoder import SHIPPED
 from scrpriors.settings import check_order, check_settings, config_with_preset, setting
 
@@ -97,6 +97,8 @@ class ReconstructConfig:
     def __post_init__(self) -> None:
         check_settings(self)
         check_order(self, "min_lr", "max_lr")
+        seeding_or_scale = self.seed_without_depth == "network" or self.init == "colmap"
+        check_prior_settings(self, also_read=("depth_network",) if seeding_or_scale else ())
         bad = [f for f in self.focal_search if not (math.isfinite(f) and f > 0)]
         if bad:
             raise ValueError(f"--focal-search takes positive multiples of the focal length; got {bad[0]!r}")

@@ -16,7 +16,6 @@ import cv2
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from scrpriors.data.images import read_depth_mm
 from scrpriors.geometry import invert_pose
@@ -26,6 +25,7 @@ from scrpriors.mapping.config import MappingConfig
 from scrpriors.monodepth.network import DepthNetwork, append_network_maps, predicted_maps
 from scrpriors.nets.encoder import FEATURE_DIM
 from scrpriors.nets.image_input import to_gray
+from scrpriors.progress import progress, track
 from scrpriors.runtime import inference_context
 from scrpriors.sfm.inputs import ReconstructionInput
 
@@ -98,7 +98,7 @@ def build_feature_cache(
     with_depth = inputs.has_seeding_depth
     network_maps = None
     if depth_network is not None:
-        frames = tqdm(inputs.frames, desc="depth network", unit="img", leave=False, disable=None)
+        frames = track(inputs.frames, desc="depth network", unit="img")
         network_maps = [predicted_maps(depth_network, frame.load_rgb(), frame.intrinsics) for frame in frames]
     size = passes * count * samples_per_image
     features_nc = torch.empty((size, FEATURE_DIM), dtype=torch.float16)
@@ -109,7 +109,7 @@ def build_feature_cache(
     image_v, rotation_v, scale_v = [], [], []
     filled = 0
     encoder = encoder.to(device, memory_format=torch.channels_last)
-    progress = tqdm(total=passes * count, desc="features", unit="view", leave=False, disable=None)
+    bar = progress(passes * count, "features", "view")
     with inference_context(device):
         for _ in range(passes):
             for index in rng.permutation(count):
@@ -118,7 +118,7 @@ def build_feature_cache(
                 depth = append_network_maps(_depth_stack(inputs, index) if with_depth else None,
                                             None if network_maps is None else network_maps[index])
                 view = augment_view(to_gray(frame.load_rgb()), depth, frame.intrinsics, np.eye(4), augmentation, rng)
-                progress.update(1)
+                bar.update(1)
                 sample = sample_view(view, encoder, samples_per_image, device, rng)
                 if sample is None:
                     continue
@@ -135,7 +135,7 @@ def build_feature_cache(
                 rotation_v.append(invert_pose(view.cam_to_world)[:3, :3])
                 scale_v.append(view.intrinsics.fx / frame.intrinsics.fx)
                 filled += samples_per_image
-    progress.close()
+    bar.close()
     logger.info("feature cache: %d features from %d augmented views of %d images", filled, len(image_v), count)
     return FeatureCache(
         features_nc[:filled],

@@ -89,7 +89,7 @@ def write_outputs(
         colours.append(points.colours_k3[keep])
     cloud_n3 = np.concatenate(clouds) if clouds else np.zeros((0, 3), np.float32)
     colour_n3 = np.concatenate(colours) if colours else np.zeros((0, 3), np.uint8)
-    with atomic_folder(out) as staging:
+    with atomic_folder(out, "the reconstruction") as staging:
         write_poses_file(staging / POSES_FILE, entries)
         save_map(staging / MAP_FILE, [head.cpu()], encoder, asdict(config))
         write_ply(staging / PLY_FILE, cloud_n3.astype(np.float32), colour_n3)

@@ -22,7 +22,8 @@ import torch
 from scrpriors.data.scene import DatasetError
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import MappingConfig
-from scrpriors.mapping.priors import PRIORS, Prior, build_prior
+from scrpriors.mapping.prior_base import Prior
+from scrpriors.mapping.priors import PRIORS, build_prior
 from scrpriors.monodepth.network import DepthNetwork, load_depth_network
 from scrpriors.nets.encoder import for_inference, load_encoder
 from scrpriors.nets.head import Head
@@ -337,7 +338,9 @@ def reconstruct(
     if run.registered(state):
         head, focal_factor, registration, iterations = _final_refit(run, state)
     else:
-        logger.warning("no image registered beyond the seed; writing the last round's map and poses")
+        logger.warning("not even the seed image has more than %d inliers (0 of %d images registered); writing its "
+                       "map and every image's estimated pose. Try the camera's --focal, another --seed or more "
+                       "overlapping images", config.registration_confidence, len(inputs))
         head = Head(torch.zeros(3)).to(device)
         head.load_state_dict(state.head)
         focal_factor, iterations = state.focal_factor, 0

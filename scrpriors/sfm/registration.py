@@ -8,12 +8,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from scrpriors.data.scene import Frame
 from scrpriors.geometry import Intrinsics, invert_pose
 from scrpriors.localize.localizer import predict_coordinates
 from scrpriors.localize.ransac import RansacConfig, estimate_pose
+from scrpriors.progress import track
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ def register_images(
     `points_within_px`, also each image's predictions that reproject within that many pixels."""
     poses, inliers, points = [], [], []
     head.eval()
-    for frame in tqdm(frames, desc=desc, unit="img", leave=False, disable=None):
+    for frame in track(frames, desc=desc, unit="img"):
         intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
         rgb = frame.load_rgb()
         pixels_n2, coords_n3, resized = predict_coordinates(encoder, head, rgb, intrinsics, device)

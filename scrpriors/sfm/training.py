@@ -7,13 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from scrpriors.geometry import Intrinsics
 from scrpriors.mapping.batch import ScrBatch, make_batch
 from scrpriors.mapping.losses import mapping_loss
-from scrpriors.mapping.priors import Prior
+from scrpriors.mapping.prior_base import Prior
 from scrpriors.nets.head import Head
+from scrpriors.progress import progress
 from scrpriors.resumable import check_finite
 from scrpriors.runtime import autocast
 from scrpriors.sfm.features import FeatureCache
@@ -122,7 +122,7 @@ def train_head(head: Head, cache: FeatureCache, plan: TrainingPlan, device: torc
     iteration = 0
     head.train()
     what = f"reconstruction ({plan.desc})"
-    progress = tqdm(total=total, desc=plan.desc, unit="it", leave=False, disable=None)
+    bar = progress(total, plan.desc, "it")
     while not plan.schedule.finished(iteration):
         for group in head_optimizer.param_groups:
             group["lr"] = plan.schedule.lr(iteration)
@@ -158,10 +158,10 @@ def train_head(head: Head, cache: FeatureCache, plan: TrainingPlan, device: torc
         ratios.append(ratio)
         plan.schedule.observe(iteration, ratio)
         iteration += 1
-        progress.update(1)
+        bar.update(1)
         if iteration % 100 == 0:
-            progress.set_postfix(loss=f"{float(loss.detach()):.2f}", inliers=f"{np.mean(ratios[-100:]):.2f}")
-    progress.close()
+            bar.set_postfix(loss=f"{float(loss.detach()):.2f}", inliers=f"{np.mean(ratios[-100:]):.2f}")
+    bar.close()
     head.eval()
     return TrainingOutcome(
         geometry.refined_world_to_cam() if plan.refine_poses else plan.world_to_cam_m44.copy(),

@@ -36,7 +36,7 @@ class SynthConfig:
     )
     query_frames: int = setting(100, "frames of the separate query trajectory (test/); 0 for none", minimum=0)
     layout: str | None = setting(None, "rectangle, l-shape or two-rooms; default: random per scene", choices=LAYOUTS)
-    variant: str = setting("textured", "textured, textureless or repeated", choices=VARIANTS)
+    variant: str = setting("textured", "textured, textureless, plain-walls or repeated", choices=VARIANTS)
     gaze: str = setting(
         "around", "camera gaze: 'around' (about the walking direction) or 'inward' (across the room)", choices=GAZES
     )
@@ -80,7 +80,7 @@ def synthesize_scene(seed: int, folder: Path, config: SynthConfig) -> SyntheticS
     mapping_poses = camera_path(room, config.mapping_frames, rng, config.gaze)
     query_poses = camera_path(room, config.query_frames, rng, config.gaze)
     folder = Path(folder)
-    with atomic_folder(folder) as staging:
+    with atomic_folder(folder, "the scene") as staging:
         (staging / "train").mkdir()
         (staging / "test").mkdir()
         _write_split(staging / "train", renderer, mapping_poses, config.intrinsics, f"{folder.name} mapping")

@@ -13,8 +13,10 @@ import trimesh
 
 from scrpriors.data.synthetic.textures import Material, checker, flat, picture, random_material
 
-VARIANTS = ("textured", "textureless", "repeated")
-"""'textureless': plain walls and floor; 'repeated': the same pattern on every surface."""
+VARIANTS = ("textured", "textureless", "plain-walls", "repeated")
+"""'textureless': plain walls and floor, furniture mostly plain; 'plain-walls': plain walls, floor
+and ceiling around textured furniture and pictures (the paper's teaser case); 'repeated': the
+same pattern on every surface."""
 LAYOUTS = ("rectangle", "l-shape", "two-rooms")
 WALL_CLEARANCE = 1.1
 """Metres kept free of tall furniture in front of the camera path."""
@@ -247,9 +249,9 @@ def generate_room(seed: int, layout: str | None = None, variant: str = "textured
     if layout not in LAYOUTS:
         raise ValueError(f"unknown room layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
     room = Room(height=float(rng.uniform(2.5, 3.0)), layout=layout, variant=variant)
-    if variant == "textureless":
+    if variant in ("textureless", "plain-walls"):
         surface = [room.material(Material(flat(rng), 1.0, "flat")) for _ in range(3)]
-        kinds = ("plaster",)
+        kinds = ("plaster",) if variant == "textureless" else ("wood", "tiles", "noise")
     elif variant == "repeated":
         pattern = room.material(Material(checker(rng), float(rng.uniform(0.3, 0.8)), "checker"))
         surface, kinds = [pattern] * 3, ("tiles",)
@@ -268,7 +270,7 @@ def generate_room(seed: int, layout: str | None = None, variant: str = "textured
         # all around the room, which no scene coordinate regressor can tell apart.
         walls += [room.material(random_material(rng, WALL_KINDS, 0.6, WALL_TILE_M)) for _ in polygon[1:]]
     _walls(room, polygon, walls)
-    if variant == "textured":
+    if variant in ("textured", "plain-walls"):
         _pictures(room, polygon, rng)
     _floor_and_ceiling(room, floor, ceiling)
     _place_furniture(room, rng, kinds)
