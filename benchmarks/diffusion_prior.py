@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from scrpriors.priors.diffusion_model import load_diffusion_model
-from scrpriors.priors.plausibility import paired_denoising_losses
-from scrpriors.priors.point_clouds import load_centred
+from scrpriors.prior_models.diffusion_model import load_diffusion_model
+from scrpriors.prior_models.plausibility import paired_denoising_losses
+from scrpriors.prior_models.point_clouds import load_centred
 
 ROOM = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "scannet-scene0000_00" / "scene0000_00.bin"
 

@@ -26,8 +26,8 @@ from scrpriors.mapping.priors import PRIORS
 from scrpriors.nets.diffusion import POINT_SCALE
 from scrpriors.nets.head import Head
 from scrpriors.nets.point_ops import _farthest_point_sample_numpy, _farthest_point_sample_torch
-from scrpriors.priors.diffusion_model import load_diffusion_model
-from scrpriors.priors.point_clouds import load_centred
+from scrpriors.prior_models.diffusion_model import load_diffusion_model
+from scrpriors.prior_models.point_clouds import load_centred
 from scrpriors.runtime import autocast
 
 POINTS = 5120

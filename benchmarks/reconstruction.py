@@ -41,13 +41,13 @@ from scrpriors.data.image_folder import initial_intrinsics
 from scrpriors.data.scene import Scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.data.synthetic.rooms import VARIANTS as VARIANTS_OF_ROOMS
-from scrpriors.eval.pose_evaluation import PAPER_MIN_CONFIDENCE, evaluate_poses
+from scrpriors.eval.pose_evaluation import evaluate_poses
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.resumable import work_folder_of
 from scrpriors.sfm.config import config_from_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.outputs import POSES_FILE
-from scrpriors.sfm.poses_file import PoseEntry, read_poses_file
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, read_poses_file
 from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"

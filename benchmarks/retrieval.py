@@ -20,7 +20,6 @@ import platform
 from datetime import date
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from redkitchen import prepare
@@ -28,7 +27,7 @@ from redkitchen import prepare
 from scrpriors.data import load_scene
 from scrpriors.data.scene import Scene
 from scrpriors.geometry import pose_errors
-from scrpriors.global_features.features_file import read_features_file
+from scrpriors.global_features.features_file import read_features_file, write_features_file
 from scrpriors.global_features.pooled import fit_pca, pool
 from scrpriors.localize.localizer import image_features
 from scrpriors.nets.encoder import load_encoder
@@ -86,17 +85,18 @@ def main() -> None:
         for whiten in (False, True):
             projection = fit_pca(mapping_nc, whiten=whiten)
             variants[f"{name}+{'whiten' if whiten else 'pca'}"] = projection(mapping_nc), projection(query_qc)
+    mapping_names, query_names = [f.name for f in mapping.frames], [f.name for f in query.frames]
     if args.files:
         mapping_file, query_file = args.files
         variants["file"] = (
-            torch.from_numpy(read_features_file(Path(mapping_file), len(mapping))),
-            torch.from_numpy(read_features_file(Path(query_file), len(query))),
+            torch.from_numpy(read_features_file(Path(mapping_file), mapping_names)),
+            torch.from_numpy(read_features_file(Path(query_file), query_names)),
         )
     if args.write:
         args.write.mkdir(parents=True, exist_ok=True)
         for name, (mapping_nd, query_qd) in variants.items():
-            np.save(args.write / f"{name}.mapping.npy", mapping_nd.numpy().astype(np.float32))
-            np.save(args.write / f"{name}.query.npy", query_qd.numpy().astype(np.float32))
+            write_features_file(args.write / f"{name}.mapping.npy", mapping_nd.numpy(), mapping_names)
+            write_features_file(args.write / f"{name}.query.npy", query_qd.numpy(), query_names)
     print(
         f"\nRedKitchen b100 recall@1, short side {args.short_side}, "
         f"{platform.processor() or platform.machine()}, {date.today()}\n"

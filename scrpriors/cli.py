@@ -25,11 +25,12 @@ from scrpriors.mapping.priors import PRIORS
 from scrpriors.monodepth.config import DepthTrainConfig
 from scrpriors.output_paths import check_output_file, check_output_folder
 from scrpriors.pretrain.config import PretrainConfig
-from scrpriors.priors.diffusion_training import DiffusionTrainConfig
+from scrpriors.prior_models.diffusion_training import DiffusionTrainConfig
 from scrpriors.runtime import cpu_compute_dtype
 from scrpriors.settings import limits_problem
 from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
 from scrpriors.sfm.config import ReconstructConfig
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE
 
 SCENE_HELP = (
     "a scene folder: an ACE split (rgb/, poses/, calibration/[, depth/]), a 7-Scenes scene "
@@ -201,8 +202,8 @@ def _add_evaluate_poses(commands: argparse._SubParsersAction) -> None:
     evaluate.add_argument(
         "--min-confidence",
         type=_bounded(int, minimum=0),
-        default=1000,
-        help="inliers above which an image counts as registered (default: 1000, the paper's)",
+        default=PAPER_MIN_CONFIDENCE,
+        help=f"inliers above which an image counts as registered (default: {PAPER_MIN_CONFIDENCE}, the paper's)",
     )
     evaluate.add_argument(
         "--inlier-threshold",
@@ -422,7 +423,8 @@ def _run_reconstruct(args: argparse.Namespace) -> None:
     print(f"reconstructing {len(inputs)} images of {args.images} (preset {preset}, prior {config.prior})")
     result = reconstruct(inputs, args.out, config)
     print(
-        f"{result.registered} of {result.images} images registered in {len(result.rounds) - 2} rounds, "
+        f"{result.registered} of {result.images} images registered (more than {PAPER_MIN_CONFIDENCE} inliers) in "
+        f"{len(result.rounds) - 2} rounds, "
         f"focal {result.focal:.1f} px, {result.seconds / 60:.1f} min; written to {result.out}"
     )
     if result.registered == 0:
@@ -448,7 +450,7 @@ def _run_evaluate_poses(args: argparse.Namespace) -> None:
 
 
 def _run_fit_depth_prior(args: argparse.Namespace) -> None:
-    from scrpriors.priors.depth_prior import fit_depth_prior, save_depth_prior
+    from scrpriors.prior_models.depth_prior import fit_depth_prior, save_depth_prior
 
     check_output_file(args.out, "the depth prior")
     prior = fit_depth_prior([_scene(args, folder) for folder in args.scenes], args.max_frames, args.seed)
@@ -515,7 +517,7 @@ def _run_train_depth_network(args: argparse.Namespace) -> None:
 
 
 def _run_train_diffusion_prior(args: argparse.Namespace) -> None:
-    from scrpriors.priors.diffusion_training import train_diffusion_prior
+    from scrpriors.prior_models.diffusion_training import train_diffusion_prior
     from scrpriors.runtime import resolve_device
 
     config = replace(DiffusionTrainConfig(), **config_overrides(args, DiffusionTrainConfig))
@@ -524,7 +526,7 @@ def _run_train_diffusion_prior(args: argparse.Namespace) -> None:
 
 
 def _run_sample_prior(args: argparse.Namespace) -> None:
-    from scrpriors.priors.sampling import sample_prior
+    from scrpriors.prior_models.sampling import sample_prior
     from scrpriors.runtime import resolve_device
 
     picture = sample_prior(args.prior, args.out, args.count, args.points, args.seed, resolve_device(args.device))

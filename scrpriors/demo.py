@@ -22,7 +22,8 @@ from scrpriors.mapping.config import config_from_preset
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.mapping.trainer import map_scene
 from scrpriors.monodepth.network import load_depth_network
-from scrpriors.nets.encoder import OUTPUT_STRIDE, SHIPPED
+from scrpriors.nets.encoder import SHIPPED
+from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.output_paths import check_output_folder
 from scrpriors.runtime import resolve_device
 from scrpriors.settings import check_settings, option_name, setting

@@ -19,7 +19,8 @@ import torch
 
 from scrpriors.atomic import write_atomically
 from scrpriors.global_features.descriptor import GlobalDescriptor
-from scrpriors.nets.encoder import IMAGE_MEAN, IMAGE_STD, EncoderIdentity
+from scrpriors.nets.encoder import EncoderIdentity
+from scrpriors.nets.features_contract import IMAGE_MEAN, IMAGE_STD
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import SHORT_SIDE
 

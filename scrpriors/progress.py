@@ -49,8 +49,12 @@ class LoggedProgress:
         logger.info("%s: %d%s %s (%.2f %s/s%s)", self.desc, self.n, of, self.unit, rate, self.unit, extra)
 
 
-def progress(total: int | None, desc: str, unit: str, initial: int = 0, leave: bool = False) -> tqdm | LoggedProgress:
-    """A bar where stderr is a terminal, else a LoggedProgress."""
+def progress(total: int | None, desc: str, unit: str, initial: int = 0, leave: bool = False,
+             shown: bool = True) -> tqdm | LoggedProgress:
+    """A bar where stderr is a terminal, else a LoggedProgress; nothing where not `shown`
+    (the other processes of a distributed run)."""
+    if not shown:
+        return tqdm(total=total, initial=initial, disable=True)
     if sys.stderr.isatty():
         return tqdm(total=total, initial=initial, desc=desc, unit=unit, leave=leave)
     return LoggedProgress(total, desc, unit, initial)

@@ -125,6 +125,6 @@ def test_readme_synth_and_prior_training_options_run_through_main(tmp_path):
     train = ["train-diffusion-prior", str(rooms), "--out", str(run), "--max-minutes", "0", "--steps", "50",
              "--batch-size", "1", "--points", "256", "--warmup-steps", "1", "--width", "0.25"]
     assert main(train) == 0
-    from scrpriors.priors.diffusion_model import load_diffusion_model
+    from scrpriors.prior_models.diffusion_model import load_diffusion_model
 
     assert load_diffusion_model(run / "prior.pt").record["steps"] == 1, "--max-minutes 0 stops after one step"

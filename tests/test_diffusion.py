@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -21,9 +23,9 @@ from scrpriors.nets.point_ops import (
     voxel_coordinates,
 )
 from scrpriors.nets.pvcnn import PVCNN2
-from scrpriors.priors.diffusion_model import load_diffusion_model
-from scrpriors.priors.plausibility import paired_denoising_losses
-from scrpriors.priors.point_clouds import find_point_clouds, load_centred
+from scrpriors.prior_models.diffusion_model import load_diffusion_model
+from scrpriors.prior_models.plausibility import paired_denoising_losses
+from scrpriors.prior_models.point_clouds import find_point_clouds, load_centred
 
 
 def _cloud(points: int, seed: int = 0) -> torch.Tensor:
@@ -117,6 +119,25 @@ def test_train_and_sample_a_tiny_prior_from_the_command_line(data_dir, tmp_path)
     assert len(read_points(samples / "sample-01.ply")) == 128 and (samples / "samples.png").stat().st_size > 0
 
 
+def test_a_resume_with_another_width_is_refused_before_any_cloud_is_read(tmp_path, monkeypatch):
+    from scrpriors.prior_models import diffusion_training
+    from scrpriors.prior_models.diffusion_training import DiffusionTrainConfig, train_diffusion_prior
+
+    cloud = tmp_path / "room.npz"
+    np.savez(cloud, points=np.random.default_rng(0).uniform(-2, 2, (500, 3)).astype(np.float32))
+    config = DiffusionTrainConfig(width=0.25, steps=1, batch_size=1, points=64, warmup_steps=1)
+    train_diffusion_prior([cloud], tmp_path / "run", config, torch.device("cpu"))
+
+    def must_not_read(*args):
+        raise AssertionError("read the point clouds before refusing the resume")
+
+    monkeypatch.setattr(diffusion_training, "load_centred", must_not_read)
+    with pytest.raises(ValueError, match="checkpoint.pt: trained with --width 0.25, not 0.5; resume with --width 0.25"):
+        train_diffusion_prior([cloud], tmp_path / "run", replace(config, width=0.5), torch.device("cpu"))
+    monkeypatch.undo()
+    assert train_diffusion_prior([cloud], tmp_path / "run", replace(config, steps=2), torch.device("cpu")).step == 2
+
+
 def test_point_cloud_sources_are_found_and_errors_name_the_file(tmp_path):
     (tmp_path / "scans" / "scene0001_00").mkdir(parents=True)
     bad = tmp_path / "bad.bin"
@@ -143,7 +164,7 @@ class _Payload:
 
 
 def test_a_prior_file_holding_more_than_weights_is_refused_unread(tmp_path):
-    from scrpriors.priors.diffusion_model import FORMAT, load_diffusion_model
+    from scrpriors.prior_models.diffusion_model import FORMAT, load_diffusion_model
 
     path = tmp_path / "downloaded.pt"
     torch.save({"format": FORMAT, "record": _Payload()}, path)

@@ -6,7 +6,7 @@ import torch
 
 from scrpriors.data import load_scene
 from scrpriors.global_features.descriptor import FILE, POOLED, GlobalDescriptor
-from scrpriors.global_features.features_file import read_features_file
+from scrpriors.global_features.features_file import names_file, read_features_file, write_features_file
 from scrpriors.global_features.pooled import fit_pca
 from scrpriors.localize.localizer import LocalizeConfig, ScenePredictor, head_coordinates, localize_scene, most_inliers
 from scrpriors.localize.ransac import PoseEstimate
@@ -160,8 +160,8 @@ def test_a_glace_map_reads_descriptors_from_features_files(kitchen, tmp_path):
         rows = rng.normal(size=(count, 32)).astype(np.float32)
         return rows / np.linalg.norm(rows, axis=1, keepdims=True)
 
-    np.save(tmp_path / "mapping.npy", features(len(mapping)))
-    np.save(tmp_path / "query.npy", features(len(queries)))
+    write_features_file(tmp_path / "mapping.npy", features(len(mapping)), [frame.name for frame in mapping.frames])
+    write_features_file(tmp_path / "query.npy", features(len(queries)), [frame.name for frame in queries.frames])
     tiny = {"buffer_size": 4096, "batch_size": 512, "iterations": 20}
     config = config_from_preset("cpu", **tiny, head="glace", global_features=str(tmp_path / "mapping.npy"))
     trainer.map_scene(mapping, tmp_path / "f.map.pt", config)
@@ -174,6 +174,9 @@ def test_a_glace_map_reads_descriptors_from_features_files(kitchen, tmp_path):
     given = LocalizeConfig(global_features=str(tmp_path / "query.npy"))
     located = localize_scene(tmp_path / "f.map.pt", queries, given, tmp_path / "p.txt")
     assert len(located.queries) == len(queries)
+    # The mapping images' file given for the queries: as many rows, but other frames.
+    with pytest.raises(ValueError, match=r"mapping.npy: row 0 holds the features of .*, but the scene's frame 0 is"):
+        localize_scene(tmp_path / "f.map.pt", queries, LocalizeConfig(global_features=str(tmp_path / "mapping.npy")))
 
 
 @pytest.mark.parametrize(
@@ -190,7 +193,32 @@ def test_bad_features_files_are_refused_with_their_name(tmp_path, rows, width, m
     path = tmp_path / "features.npy"
     np.save(path, make())
     with pytest.raises(ValueError, match=f"features.npy: .*{message}|features.npy: {message}"):
-        read_features_file(path, rows, width)
+        read_features_file(path, [f"frame-{i}.png" for i in range(rows)], width)
+
+
+def _unit_rows(count: int, seed: int = 0) -> np.ndarray:
+    rows = np.random.default_rng(seed).normal(size=(count, 8)).astype(np.float32)
+    return rows / np.linalg.norm(rows, axis=1, keepdims=True)
+
+
+def test_features_rows_in_another_order_than_the_frames_are_refused_naming_the_file(tmp_path, caplog):
+    frames = [f"frame-{i:06d}.color.png" for i in range(4)]
+    path = tmp_path / "features.npy"
+    assert names_file(path) == tmp_path / "features.names.txt"
+    write_features_file(path, _unit_rows(4), frames)
+    np.testing.assert_array_equal(read_features_file(path, frames), _unit_rows(4))
+    swapped = [frames[1], frames[0], *frames[2:]]
+    refused = r"features.npy: row 0 holds the features of frame-000000.color.png \(as features.names.txt says\)"
+    with pytest.raises(ValueError, match=refused + ", but the scene's frame 0 is frame-000001.color.png"):
+        read_features_file(path, swapped)
+    names_file(path).write_text("".join(f"{name}\n" for name in frames[:3]))
+    with pytest.raises(ValueError, match="features.names.txt: 3 frame names for the 4 rows of features.npy"):
+        read_features_file(path, frames)
+    # GLACE's own files have no names: read in the scene's order, with a warning that says so.
+    names_file(path).unlink()
+    with caplog.at_level("WARNING"):
+        np.testing.assert_array_equal(read_features_file(path, swapped), _unit_rows(4))
+    assert "features.npy: no features.names.txt beside it, so the order of its rows cannot be checked" in caplog.text
 
 
 def test_a_bad_features_file_stops_mapping_before_any_work(kitchen, tmp_path):
@@ -202,14 +230,28 @@ def test_a_bad_features_file_stops_mapping_before_any_work(kitchen, tmp_path):
     with pytest.raises(ValueError, match="wrong.npy: 3 rows of global features for 8 images"):
         config = config_from_preset("cpu", head="glace", global_features=str(tmp_path / "wrong.npy"))
         trainer.map_scene(mapping, tmp_path / "m.pt", config)
+    names = [frame.name for frame in mapping.frames]
+    write_features_file(tmp_path / "reversed.npy", np.eye(8, dtype=np.float32), names[::-1])
+    with pytest.raises(ValueError, match=f"reversed.npy: row 0 holds the features of {names[-1]}"):
+        config = config_from_preset("cpu", head="glace", global_features=str(tmp_path / "reversed.npy"))
+        trainer.map_scene(mapping, tmp_path / "m.pt", config)
     assert not (tmp_path / "m.pt.work").exists()
 
 
-def test_glace_options_without_a_glace_head_are_refused():
+def test_glace_options_without_a_glace_head_are_refused(tmp_path, capsys):
     with pytest.raises(ValueError, match="--decoder-clusters applies to GLACE maps only; add --head glace"):
         config_from_preset("cpu", decoder_clusters=4)
     with pytest.raises(ValueError, match="--global-features applies to GLACE maps only"):
         config_from_preset("cpu", global_features="f.npy")
+    with pytest.raises(ValueError, match="--global-noise applies to GLACE maps only; add --head glace"):
+        config_from_preset("cpu", global_noise=0.2)
+    assert config_from_preset("cpu", head="glace", global_noise=0.2).global_noise == 0.2
+    # Refused before the scene is read: the missing scene folder goes unmentioned.
+    from scrpriors.cli import main
+
+    assert main(["map", str(tmp_path / "nowhere"), str(tmp_path / "m.map.pt"), "--global-noise", "0"]) == 2
+    assert "--global-noise applies to GLACE maps only; add --head glace" in capsys.readouterr().err
+    assert not (tmp_path / "m.map.pt.work").exists()
 
 
 def test_kmeans_separates_camera_groups_and_refuses_more_clusters_than_cameras():

@@ -5,7 +5,7 @@ from torch import nn
 from scrpriors.mapfile import load_map, save_map
 from scrpriors.nets.encoder import Encoder, load_encoder
 from scrpriors.nets.head import Head
-from scrpriors.runtime import CPU_PRECISION_VARIABLE, CPU_PRECISIONS, inference_context
+from scrpriors.runtime import CPU_PRECISION_VARIABLE, CPU_PRECISIONS, cpu_has_native_bf16, inference_context
 
 OFFICIAL_ENCODER_SHAPES = {
     "conv1": (32, 1, 3, 3),
@@ -141,3 +141,75 @@ def test_shipped_encoder_loads_by_name():
     encoder, identity = load_encoder(SHIPPED)
     assert identity.source == SHIPPED and SHIPPED_WEIGHTS.stat().st_size <= 12 * 2**20
     assert encoder(torch.zeros(1, 1, 16, 16)).shape == (1, 512, 2, 2)
+
+
+def _layers(seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, nn.Conv2d, torch.Tensor]:
+    """Inputs, weights and bias of a linear layer, and a convolution with its input."""
+    generator = torch.Generator().manual_seed(seed)
+    x_nc, weight_oc, bias_o = (torch.randn(*shape, generator=generator) for shape in ((37, 64), (48, 64), (48,)))
+    torch.manual_seed(seed)
+    conv = nn.Conv2d(16, 24, 3, stride=2, padding=1)
+    return x_nc, weight_oc, bias_o, conv, torch.randn(2, 16, 9, 13, generator=generator)
+
+
+def test_the_fused_ops_take_their_arguments_as_called_here():
+    """The fused calls' argument convention, checked in fp32, which every oneDNN build runs
+    (the bf16 calls need a CPU with native bf16; see the next test)."""
+    from scrpriors.nets.fused_relu import _FusedOp
+
+    linear, conv_op = _FusedOp("_linear_pointwise"), _FusedOp("_convolution_pointwise")
+    if linear.op is None or conv_op.op is None:
+        pytest.skip("this PyTorch build has no oneDNN fused ops; the plain layers always run")
+    x_nc, weight_oc, bias_o, conv, x_bchw = _layers()
+    with torch.no_grad():
+        fused = linear(x_nc, weight_oc, bias_o, "relu", [], "")
+        torch.testing.assert_close(fused, torch.relu(nn.functional.linear(x_nc, weight_oc, bias_o)))
+        geometry = list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups
+        fused = conv_op(x_bchw, conv.weight, conv.bias, *geometry, "relu", [], "")
+        torch.testing.assert_close(fused, torch.relu(conv(x_bchw)))
+
+
+@pytest.mark.skipif(
+    not cpu_has_native_bf16(),
+    reason="no native bf16 on this CPU: oneDNN refuses the fused bf16 ops here, and they never run",
+)
+def test_the_fused_bf16_layers_compute_what_the_plain_ones_do():
+    from scrpriors.nets import fused_relu
+
+    x_nc, weight_oc, bias_o, conv, x_bchw = _layers()
+    with torch.no_grad():
+        expected_linear = torch.relu(nn.functional.linear(x_nc, weight_oc, bias_o))
+        expected_conv = torch.relu(conv(x_bchw))
+        linear = fused_relu.linear_relu(x_nc, weight_oc.bfloat16(), bias_o)
+        convolved = fused_relu.conv_relu(conv.bfloat16(), x_bchw)
+    assert fused_relu._LINEAR.op is not None and fused_relu._CONV.op is not None, "the fused ops ran"
+    torch.testing.assert_close(linear.float(), expected_linear, atol=0.1, rtol=0.02)
+    torch.testing.assert_close(convolved.float(), expected_conv, atol=0.1, rtol=0.02)
+
+
+def test_a_failing_fused_op_falls_back_to_the_plain_layers_once_with_one_warning(monkeypatch, caplog):
+    from scrpriors.nets import fused_relu
+
+    calls = []
+
+    def broken(*args):
+        calls.append(args)
+        raise RuntimeError("unknown schema")
+
+    for name in ("_LINEAR", "_CONV"):
+        op = fused_relu._FusedOp(getattr(fused_relu, name).name)
+        op.op = broken
+        monkeypatch.setattr(fused_relu, name, op)
+    monkeypatch.setattr(fused_relu, "cpu_has_native_bf16", lambda: True)
+    x_nc, weight_oc, bias_o, conv, x_bchw = _layers()
+    weight_oc, conv = weight_oc.bfloat16(), conv.bfloat16()
+    with torch.no_grad():
+        expected_linear = torch.relu(nn.functional.linear(x_nc.bfloat16(), weight_oc, bias_o.bfloat16()))
+        expected_conv = torch.relu(conv(x_bchw.bfloat16()))
+        for _ in range(3):
+            assert torch.equal(fused_relu.linear_relu(x_nc, weight_oc, bias_o), expected_linear)
+            assert torch.equal(fused_relu.conv_relu(conv, x_bchw), expected_conv)
+    assert len(calls) == 2, "each op is tried once, then given up"
+    warnings = [record.getMessage() for record in caplog.records if record.levelname == "WARNING"]
+    assert len(warnings) == 2 and "_linear_pointwise failed" in warnings[0] and "unknown schema" in warnings[0]
+    assert "_convolution_pointwise failed" in warnings[1]

@@ -14,12 +14,16 @@ from scrpriors.cli import main
 from scrpriors.data import DatasetError
 from scrpriors.geometry import backproject
 from scrpriors.nets.encoder import load_encoder
+from scrpriors.pretrain import trainer
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.pretrain.losses import descriptor_loss, match_precision
 from scrpriors.pretrain.pairs import cell_coordinates, photo_pair, project_visible, scene_pair
 from scrpriors.pretrain.real_scenes import read_scans, select_scan_frames
 from scrpriors.pretrain.trainer import pretrain_encoder
 from scrpriors.pretrain.views import render_room
+from scrpriors.resumable import TrainingDiverged
+from scrpriors.runtime import cpu_compute_dtype
+from scrpriors.training_precision import loss_scaler, training_dtype
 
 TINY = PretrainConfig(
     rooms=1,
@@ -87,7 +91,11 @@ def _options(config: PretrainConfig) -> list[str]:
     return [item for name, value in given.items() for item in (f"--{name.replace('_', '-')}", str(value))]
 
 
-def test_pretraining_resumes_to_the_same_weights_and_cli_writes_loadable_weights(tmp_path):
+def _must_not_run(*args, **kwargs):
+    raise AssertionError("rendered rooms or read scans before refusing the resume")
+
+
+def test_pretraining_resumes_to_the_same_weights_and_cli_writes_loadable_weights(tmp_path, monkeypatch):
     device = torch.device("cpu")
     straight = pretrain_encoder(tmp_path / "straight", TINY, device)
     pretrain_encoder(tmp_path / "resumed", replace(TINY, max_minutes=0.0), device)
@@ -104,8 +112,39 @@ def test_pretraining_resumes_to_the_same_weights_and_cli_writes_loadable_weights
     assert resumed["schedule"]["steps"] == 3 and interrupted["config"]["max_minutes"] == 0.0
     encoder, identity = load_encoder(tmp_path / "resumed" / "encoder.pt")
     assert identity.sha256 and encoder(torch.zeros(1, 1, 32, 32)).shape == (1, 512, 4, 4)
+    # A changed data setting is refused before any room is rendered or scan read.
+    monkeypatch.setattr(trainer, "load_rooms", _must_not_run)
+    monkeypatch.setattr(trainer, "read_scans", _must_not_run)
     with pytest.raises(ValueError, match="checkpoint.pt.*frames_per_room"):
         pretrain_encoder(tmp_path / "resumed", replace(TINY, frames_per_room=13), device)
+    with pytest.raises(ValueError, match="checkpoint.pt: this run was trained with rooms = 1, not 2"):
+        pretrain_encoder(tmp_path / "resumed", replace(TINY, rooms=2), device)
+
+
+@pytest.mark.parametrize("native_bf16", [True, False], ids=["ampere", "older-gpu"])
+def test_cuda_pretraining_uses_native_bf16_or_else_fp16_with_a_loss_scaler(monkeypatch, native_bf16):
+    # An older GPU emulates bf16: counted as bf16 only when emulation is included.
+    monkeypatch.setattr(
+        torch.cuda, "is_bf16_supported", lambda including_emulation=True: native_bf16 or including_emulation
+    )
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)  # a GradScaler disables itself without CUDA
+    cuda = torch.device("cuda")
+    assert training_dtype(cuda) == (torch.bfloat16 if native_bf16 else torch.float16)
+    assert loss_scaler(cuda).is_enabled() == (not native_bf16)
+    cpu = torch.device("cpu")
+    assert training_dtype(cpu) == cpu_compute_dtype() and not loss_scaler(cpu).is_enabled()
+
+
+def test_a_scaled_loss_trains_the_same_weights_and_its_scale_is_saved(tmp_path, monkeypatch):
+    """The fp16 path's loss scaling, run on the CPU: a power-of-two scale is exact, so the
+    steps must be the unscaled run's exactly, unless the gradients reach the optimizer scaled."""
+    device, config = torch.device("cpu"), replace(TINY, steps=2)
+    plain = pretrain_encoder(tmp_path / "plain", config, device)
+    monkeypatch.setattr(trainer, "loss_scaler", lambda device: torch.amp.GradScaler("cpu", init_scale=2.0**12))
+    scaled = pretrain_encoder(tmp_path / "scaled", config, device)
+    assert scaled.encoder_sha256 == plain.encoder_sha256
+    saved = torch.load(tmp_path / "scaled" / "checkpoint.pt", weights_only=True)["scaler"]
+    assert saved["scale"] == 2.0**12 and saved["_growth_tracker"] == 2
 
 
 def test_a_fine_tune_starts_from_the_given_weights_and_keeps_their_record(tmp_path):
@@ -218,6 +257,38 @@ def _free_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
+
+
+def _check_loss_as_rank(rank: int, port: int, results: str) -> None:
+    from datetime import timedelta
+
+    import torch.distributed as dist
+
+    from scrpriors.pretrain import distributed
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2")
+    # A short timeout: a process left waiting for the other fails the test instead of hanging it.
+    dist.init_process_group("gloo", timeout=timedelta(seconds=60))
+    processes, device = distributed.join(torch.device("cpu"))
+    try:
+        trainer._check_finite_everywhere(1.5 if rank == 0 else float("nan"), 7, processes, device)
+        outcome = "finished"
+    except TrainingDiverged as error:
+        outcome = str(error)
+    finally:
+        distributed.leave(processes)
+    with open(f"{results}.{rank}", "w") as file:
+        file.write(outcome)
+
+
+def test_a_loss_that_diverges_on_one_process_stops_every_process_with_the_same_error(tmp_path):
+    import torch.multiprocessing as mp
+
+    results = str(tmp_path / "outcome")
+    mp.spawn(_check_loss_as_rank, args=(_free_port(), results), nprocs=2)
+    outcomes = [open(f"{results}.{rank}").read() for rank in (0, 1)]
+    assert outcomes[0] == outcomes[1]
+    assert outcomes[0].startswith("pre-training on process 1 of 2 diverged: the loss is nan at step 7")
 
 
 @pytest.mark.slow

@@ -13,7 +13,7 @@ from scrpriors.mapping.priors import (
     RGBDLaplacePrior,
     laplace_quantiles,
 )
-from scrpriors.priors.depth_prior import fit_laplace
+from scrpriors.prior_models.depth_prior import fit_laplace
 
 K = torch.tensor([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
 

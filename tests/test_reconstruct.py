@@ -14,9 +14,10 @@ from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.eval.pose_evaluation import evaluate_poses
 from scrpriors.localize.localizer import LocalizeConfig, localize_scene
 from scrpriors.sfm import reconstruct as reconstruct_module
+from scrpriors.sfm import rounds
 from scrpriors.sfm.config import config_from_preset
 from scrpriors.sfm.inputs import prepare_input
-from scrpriors.sfm.poses_file import read_poses_file
+from scrpriors.sfm.poses_file import is_registered, read_poses_file
 
 SHORT = {
     "seed_candidates": 1,
@@ -61,21 +62,32 @@ def test_short_reconstruction_registers_most_frames_within_tolerance(reconstruct
     assert 0.5 < evaluation.scale < 2.0, "the depth-free seed puts the scale near metric"
 
 
+def test_reconstruction_with_the_mono_laplace_prior_registers_within_tolerance(kitchen, tmp_path):
+    """The depth network's prior in every round, on the same 24 images and budget as without a prior."""
+    config = config_from_preset("cpu", prior="mono-laplace", **SHORT)
+    result = reconstruct_module.reconstruct(prepare_input(kitchen), tmp_path / "out", config)
+    entries = read_poses_file(result.out / "poses_final.txt")
+    evaluation = evaluate_poses(entries, kitchen, min_confidence=SHORT["registration_confidence"])
+    assert evaluation.registration_percent >= 75.0
+    assert evaluation.median_translation_m < 0.10 and evaluation.rpe_rotation_rmse_deg < 2.0
+
+
 def test_outputs_load_in_colmap_nerfstudio_and_localize(reconstruction, kitchen):
     out = reconstruction.out
     model = pycolmap.Reconstruction(str(out / "colmap"))
     entries = {e.name: e for e in read_poses_file(out / "poses_final.txt")}
-    registered = [n for n, e in entries.items() if e.confidence > SHORT["registration_confidence"]]
+    registered = [n for n, e in entries.items() if is_registered(e.confidence)]
+    assert registered, "the short run registers images by the paper's criterion"
     assert model.num_images() == len(registered) and model.num_points3D() > 1000
     transforms = json.loads((out / "transforms.json").read_text())
     assert transforms["ply_file_path"] == "point_cloud.ply" and (out / "point_cloud.ply").stat().st_size > 10_000
     assert len(transforms["frames"]) == len(registered)
     summary = (out / "summary.md").read_text()
     assert "registered" in summary and (out / "top_view.png").is_file() and (out / "rounds.png").is_file()
-    located = localize_scene(out / "map.pt", kitchen.subset(list(range(4))), LocalizeConfig())
-    own = {q.name: q.cam_to_world for q in located.queries}
-    name = next(f.name for f in kitchen.frames[:4] if f.name in registered)
-    np.testing.assert_allclose(own[name][:3, 3], entries[name].cam_to_world[:3, 3], atol=0.05)
+    index = next(i for i, f in enumerate(kitchen.frames) if f.name in registered)
+    located = localize_scene(out / "map.pt", kitchen.subset([index]), LocalizeConfig())
+    own = located.queries[0].cam_to_world
+    np.testing.assert_allclose(own[:3, 3], entries[kitchen.frames[index].name].cam_to_world[:3, 3], atol=0.05)
     assert not out.with_name(out.name + ".work").exists()
 
 
@@ -86,8 +98,8 @@ def test_interrupted_run_resumes_at_its_round(room, tmp_path, monkeypatch):
                                           "warmup_iterations": 5, "cooldown_iterations": 10,
                                           "final_iterations": 30, "final_pose_wait": 5, "batch_size": 512,
                                           "augmented_passes": 1, "registration_confidence": 0, "max_rounds": 2})
-    monkeypatch.setattr(reconstruct_module, "STOP_PERCENT", 200)  # rounds stop at max_rounds only
-    monkeypatch.setattr(reconstruct_module, "MIN_GAIN_PERCENT", -100)
+    monkeypatch.setattr(rounds, "STOP_PERCENT", 200)  # rounds stop at max_rounds only
+    monkeypatch.setattr(rounds, "MIN_GAIN_PERCENT", -100)
     inputs = prepare_input(load_scene(room, frames="range:0:8"))
     real_round = reconstruct_module._mapping_round
     calls = []
@@ -168,8 +180,8 @@ def test_bad_input_is_refused_before_any_work(args, message, room, tmp_path, cap
     ],
 )
 def test_rounds_stop_by_acezeros_rule_in_whole_images(registered, best, images, over):
-    assert reconstruct_module.rounds_over(registered, best, images, 1, 100) is over
-    assert reconstruct_module.rounds_over(registered, best, images, 100, 100), "the last round always ends them"
+    assert rounds.rounds_over(registered, best, images, 1, 100) is over
+    assert rounds.rounds_over(registered, best, images, 100, 100), "the last round always ends them"
 
 
 TINY_OPTIONS = [
@@ -188,18 +200,7 @@ def test_nothing_registered_still_writes_every_pose(room, tmp_path, capsys):
     entries = read_poses_file(out / "poses_final.txt")
     # Every image keeps its pose and real inlier count, though none reaches the threshold.
     assert len(entries) == 4 and all(0 < e.confidence < 1_000_000 for e in entries)
-    assert "Nothing registered beyond the seed image" in (out / "summary.md").read_text()
-
-
-def test_evaluate_poses_prints_a_table_and_writes_json(reconstruction, data_dir, tmp_path, capsys):
-    report = tmp_path / "evaluation.json"
-    args = ["evaluate-poses", str(reconstruction.out / "poses_final.txt"), str(data_dir / "7scenes-redkitchen"),
-            "--frames", "range:0:120",
-            "--min-confidence", str(SHORT["registration_confidence"]), "--json", str(report)]
-    assert main(args) == 0
-    assert "ATE cm" in capsys.readouterr().out
-    figures = json.loads(report.read_text())
-    assert figures["images"] == 24 and figures["registered"] >= 18
+    assert "No image registered, not even the seed" in (out / "summary.md").read_text()
 
 
 def test_colmap_start_registers_a_textured_room_at_metric_scale(room, tmp_path):
@@ -226,3 +227,30 @@ def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):
     assert len(entries) == 12 and all(e.confidence > 0 for e in entries)
     rounds = json.loads((out / "reconstruction.json").read_text())["rounds"]
     assert rounds[0]["iterations"] == 0 and rounds[0]["registered"] >= 6, "round 0 is COLMAP's registration"
+
+
+@pytest.mark.slow  # three seed mappings, each scored on twelve images
+def test_the_seed_is_the_candidate_that_registers_most(room, monkeypatch):
+    import torch
+
+    from scrpriors.localize.ransac import RansacConfig
+    from scrpriors.mapping.config import MappingConfig
+    from scrpriors.nets.encoder import for_inference, load_encoder
+    from scrpriors.sfm import seeding
+    from scrpriors.sfm.features import build_feature_cache
+
+    inputs = prepare_input(load_scene(room, frames="range:0:12"))
+    settings = config_from_preset("cpu", seed_candidates=3, seed_iterations=300, warmup_iterations=50,
+                                  cooldown_iterations=100, batch_size=1024, augmented_passes=1,
+                                  registration_confidence=50)
+    device = torch.device("cpu")
+    encoder = for_inference(load_encoder("scrpriors")[0], device)
+    cache = build_feature_cache(inputs, encoder, MappingConfig(), 1, 1024, device, 0)
+    scored = []
+    score = seeding._scored_seed
+    monkeypatch.setattr(seeding, "_scored_seed", lambda *args: scored.append(score(*args)) or scored[-1])
+    chosen = seeding.choose_seed(inputs, cache, encoder, settings, RansacConfig(max_iterations=200, seed=0), device)
+    rates = [candidate.rate for candidate in scored]
+    assert len({candidate.image for candidate in scored}) == 3
+    assert len(set(rates)) > 1, f"the candidates must differ for the choice to matter: {rates}"
+    assert chosen.image == scored[rates.index(max(rates))].image and chosen.rate == max(rates)

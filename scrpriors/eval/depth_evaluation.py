@@ -10,7 +10,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from scrpriors.atomic import atomic_folder
 from scrpriors.data.scene import DatasetError, Scene
@@ -18,8 +17,9 @@ from scrpriors.eval.depth_metrics import MAX_DEPTH_M, MIN_DEPTH_M, depth_metrics
 from scrpriors.eval.scene_coordinates import camera_depth, measured_depth
 from scrpriors.localize.localizer import ScenePredictor
 from scrpriors.monodepth.network import DepthNetwork
-from scrpriors.nets.encoder import OUTPUT_STRIDE
+from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.output_paths import check_new_folder
+from scrpriors.progress import track
 
 
 def _write_depth_png(path: Path, depth_hw: np.ndarray) -> None:
@@ -59,7 +59,7 @@ def evaluate_depth(
     predictor = ScenePredictor(map_path, device=device)
     predicted, measured, network = [], [], []
     with atomic_folder(depth_out, "the depth maps") if depth_out else contextlib.nullcontext() as folder:
-        for frame in tqdm(scene.frames, desc="depth", unit="img", leave=False, disable=None):
+        for frame in track(scene.frames, desc="depth", unit="img"):
             pixels_n2, coords_n3, intrinsics = predictor.predict(frame)
             depth_n = camera_depth(coords_n3, frame.cam_to_world)
             predicted.append(depth_n)

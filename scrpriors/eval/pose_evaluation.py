@@ -1,6 +1,7 @@
 """`evaluate-poses`: a reconstruction's poses against ground truth, as the paper scores ACE0.
 
-Registered images are those with more than `min_confidence` inliers (the paper: 1000).
+Registered images are those with more than `min_confidence` inliers, by default the
+paper's 1000 (sfm.poses_file.PAPER_MIN_CONFIDENCE, the rule the exports of `reconstruct` use).
 Their camera centres are aligned to ground truth by a robust similarity (eval.alignment);
 then ATE is the RMSE of the aligned centres, RPE the RMSE of the relative motion between
 consecutive registered images (translation in metres, rotation in degrees), and the
@@ -18,10 +19,10 @@ import numpy as np
 from scrpriors.atomic import write_text_atomically
 from scrpriors.data.scene import Scene
 from scrpriors.eval.alignment import Similarity, robust_similarity
+from scrpriors.eval.metrics import threshold_label
 from scrpriors.geometry import invert_pose, pose_errors, rotation_angle_deg
-from scrpriors.sfm.poses_file import PoseEntry
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, is_registered
 
-PAPER_MIN_CONFIDENCE = 1000
 THRESHOLDS = ((0.05, 5.0), (0.10, 10.0))
 
 
@@ -55,10 +56,6 @@ class PoseEvaluation:
         return (
             "| " + " | ".join(columns) + " |\n" + "|---" * len(columns) + "|\n| " + " | ".join(columns.values()) + " |"
         )
-
-
-def _label(metres: float, degrees: float) -> str:
-    return f"{round(metres * 100)}cm/{degrees:g}deg"
 
 
 def relative_pose_errors(
@@ -114,7 +111,7 @@ def evaluate_poses(
             f"{len(unknown)} image(s) of the pose file are not in {truth.root}, e.g. {unknown[0]}; "
             "give the ground-truth scene the reconstruction was made from"
         )
-    registered = [e for e in entries if e.confidence > min_confidence]
+    registered = [e for e in entries if is_registered(e.confidence, min_confidence)]
     true_poses = [frames[e.name].cam_to_world for e in registered]
     similarity, inliers = align_registered([e.cam_to_world for e in registered], true_poses, inlier_threshold_m)
     aligned = [similarity.apply_pose(e.cam_to_world) for e in registered]
@@ -122,7 +119,7 @@ def evaluate_poses(
     rotation_deg, translation_m = errors[:, 0], errors[:, 1]
     rpe_t, rpe_r = relative_pose_errors(aligned, true_poses)
     within = {
-        _label(metres, degrees): 100.0
+        threshold_label(metres, degrees): 100.0
         * float(np.sum((translation_m < metres) & (rotation_deg < degrees)))
         / len(entries)
         for metres, degrees in THRESHOLDS

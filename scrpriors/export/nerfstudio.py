@@ -1,12 +1,15 @@
 """nerfstudio's transforms.json: OpenGL camera-to-world poses, intrinsics, splits, point cloud.
 
 The split follows ACE0's: every 8th image from index 4 (of all images, sorted) is a test
-image; images without a pose are left out.
+image; images without a pose are left out. Image paths are relative to the folder of
+transforms.json, as nerfstudio reads them (its data folder joined with `file_path`), so the
+export keeps working when it moves together with the images.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,13 +37,26 @@ def is_test_image(index: int) -> bool:
     return index % TEST_EVERY == TEST_OFFSET
 
 
+def relative_image_path(image_path: Path, folder: Path) -> str:
+    """`image_path` relative to `folder`, with forward slashes as nerfstudio's own exports have;
+    absolute where no relative path exists (another drive on Windows)."""
+    # Folders are resolved because '..' after a symlinked folder climbs out of its target, not
+    # out of the link; the image's own name stays, so a linked image is read through its link.
+    image = Path(image_path).parent.resolve() / Path(image_path).name
+    try:
+        return Path(os.path.relpath(image, Path(folder).resolve())).as_posix()
+    except ValueError:
+        return image.as_posix()
+
+
 def write_transforms(path: Path, frames: list[NerfstudioFrame], ply_file: str | None) -> Path:
+    """Write transforms.json at `path`; intrinsics are those of the images as stored on disk."""
     if not frames:
         raise ValueError("no posed images to write to transforms.json")
     entries, train, test = [], [], []
     for frame in frames:
         k = frame.intrinsics
-        file_path = str(Path(frame.image_path).resolve())
+        file_path = relative_image_path(frame.image_path, Path(path).parent)
         entries.append(
             {
                 "file_path": file_path,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,14 +31,14 @@ class GlobalDescriptor:
             raise ValueError("this map's global descriptors come from a features.npy; pass --global-features FILE")
         return self.projection(pool(features_bchw))
 
-    def read_file(self, path: Path | None, frames: int) -> torch.Tensor:
-        """(frames, D) descriptors of a split from its features.npy."""
+    def read_file(self, path: Path | None, frame_names: Sequence[str]) -> torch.Tensor:
+        """(frames, D) descriptors of a split's frames, named in order, from its features.npy."""
         if path is None:
             raise ValueError(
                 "this GLACE map was trained on global features from a file; pass the queries' features.npy "
                 "with --global-features"
             )
-        return torch.from_numpy(read_features_file(Path(path), frames, self.dimensions))
+        return torch.from_numpy(read_features_file(Path(path), frame_names, self.dimensions))
 
     def state(self) -> dict:
         projection = None if self.projection is None else [self.projection.mean_c, self.projection.projection_cd]

@@ -157,7 +157,7 @@ def localize_scene(
     global_fd = None
     if descriptor is not None and descriptor.source == FILE:
         global_fd = descriptor.read_file(
-            None if config.global_features is None else Path(config.global_features), len(scene)
+            None if config.global_features is None else Path(config.global_features), [f.name for f in scene.frames]
         )
     elif config.global_features is not None:
         raise ValueError(

@@ -9,15 +9,15 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from scrpriors.data.scene import Scene
 from scrpriors.geometry import invert_pose
 from scrpriors.mapping.augment import AugmentedView, augment_view
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.monodepth.network import DepthNetwork, append_network_maps, predicted_maps
-from scrpriors.nets.encoder import FEATURE_DIM, OUTPUT_STRIDE
+from scrpriors.nets.features_contract import FEATURE_DIM, OUTPUT_STRIDE
 from scrpriors.nets.image_input import feature_pixels, normalise, to_gray
+from scrpriors.progress import progress
 from scrpriors.runtime import inference_context
 
 logger = logging.getLogger(__name__)
@@ -98,7 +98,7 @@ def build_buffer(
     """(H, W, 2) of each frame, predicted on its first augmentation."""
     world_to_cam, cam_to_world, calibration, frame_m = [], [], [], []
     filled = 0
-    progress = tqdm(total=size, desc="buffer", unit="feat", unit_scale=True, leave=False, disable=None)
+    bar = progress(size, "buffer", "feat")
     with inference_context(device):
         while filled < size:
             for frame_index in rng.permutation(len(scene)):
@@ -128,10 +128,10 @@ def build_buffer(
                 calibration.append(view.intrinsics.matrix)
                 frame_m.append(frame_index)
                 filled += take
-                progress.update(take)
+                bar.update(take)
                 if filled >= size:
                     break
-    progress.close()
+    bar.close()
     logger.info("buffer: %d features from %d augmented views", filled, len(world_to_cam))
 
     def stack(matrices: list[np.ndarray]) -> torch.Tensor:

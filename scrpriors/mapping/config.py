@@ -7,7 +7,8 @@ from dataclasses import dataclass
 from scrpriors.global_features.descriptor import POOLED
 from scrpriors.mapping.losses import LOSS_STRUCTURES
 from scrpriors.mapping.priors import PRIORS, check_prior_settings
-from scrpriors.nets.encoder import OUTPUT_STRIDE, SHIPPED
+from scrpriors.nets.encoder import SHIPPED
+from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.global_input import GLOBAL_NOISE_STD
 from scrpriors.nets.image_input import SHORT_SIDE
 from scrpriors.settings import check_order, check_settings, config_with_preset, option_name, setting
@@ -111,7 +112,11 @@ class MappingConfig:
                 f"choose at least {least:.3g} (or a larger --short-side)"
             )
         if self.head != "glace":
-            for name, default in (("global_features", POOLED), ("decoder_clusters", 1)):
+            for name, default in (
+                ("global_features", POOLED),
+                ("global_noise", GLOBAL_NOISE_STD),
+                ("decoder_clusters", 1),
+            ):
                 if getattr(self, name) != default:
                     raise ValueError(f"{option_name(name)} applies to GLACE maps only; add --head glace")
 

@@ -179,7 +179,7 @@ def build_prior(name: str, weight: float | None, mu: float, b: float, diffusion_
         return MonoLaplacePrior(weight)
     if name == "diffusion":
         from scrpriors.mapping.diffusion_prior import DiffusionPrior
-        from scrpriors.priors.diffusion_model import load_diffusion_model
+        from scrpriors.prior_models.diffusion_model import load_diffusion_model
 
         return DiffusionPrior(weight, load_diffusion_model(diffusion_prior).model)
     return DSACRGBDPrior(weight)

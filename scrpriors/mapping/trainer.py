@@ -27,12 +27,13 @@ from scrpriors.mapping.losses import LOSS_STRUCTURES, mapping_loss
 from scrpriors.mapping.prior_base import Prior
 from scrpriors.mapping.priors import PRIORS, build_prior
 from scrpriors.monodepth.network import DepthNetwork, load_depth_network
-from scrpriors.nets.encoder import FEATURE_DIM, EncoderIdentity, for_inference, load_encoder
+from scrpriors.nets.encoder import EncoderIdentity, for_inference, load_encoder
+from scrpriors.nets.features_contract import FEATURE_DIM
 from scrpriors.nets.global_input import head_input
 from scrpriors.nets.head import GLACE_WIDTH, HEAD_WIDTH, Head
 from scrpriors.nets.image_input import image_features
 from scrpriors.output_paths import check_output_file
-from scrpriors.priors.depth_prior import load_depth_prior
+from scrpriors.prior_models.depth_prior import load_depth_prior
 from scrpriors.progress import progress, track
 from scrpriors.resumable import WorkFolder, check_finite
 from scrpriors.runtime import autocast, resolve_device
@@ -394,7 +395,8 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     _check_scene(scene, prior)
     descriptor, descriptors_fd = None, None
     if config.global_features != POOLED:  # read before any work: a bad file stops the run here
-        descriptors_fd = torch.from_numpy(read_features_file(Path(config.global_features), len(scene)))
+        names = [frame.name for frame in scene.frames]
+        descriptors_fd = torch.from_numpy(read_features_file(Path(config.global_features), names))
         descriptor = GlobalDescriptor(FILE, descriptors_fd.shape[1])
     groups, cluster_centres = _ensemble(scene, config)
     smallest = min(len(group) for group in groups)

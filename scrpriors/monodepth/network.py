@@ -19,7 +19,8 @@ from torch import nn
 from scrpriors.atomic import write_atomically
 from scrpriors.geometry import Intrinsics
 from scrpriors.nets.depth_decoder import DepthDecoder, metric_depth_and_scale
-from scrpriors.nets.encoder import OUTPUT_STRIDE, SHIPPED, for_inference, load_encoder
+from scrpriors.nets.encoder import SHIPPED, for_inference, load_encoder
+from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.image_input import crop_to_stride, normalise, resize_to_short_side, to_gray
 from scrpriors.runtime import inference_context
 

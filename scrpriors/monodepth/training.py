@@ -25,15 +25,17 @@ from scrpriors.data.loader import SEVEN_SCENES_LAYOUTS, detect_layout
 from scrpriors.monodepth.config import DepthTrainConfig
 from scrpriors.monodepth.network import save_depth_network
 from scrpriors.nets.depth_decoder import DepthDecoder, depth_loss, metric_depth_and_scale
-from scrpriors.nets.encoder import OUTPUT_STRIDE, SHIPPED, for_inference, load_encoder
+from scrpriors.nets.encoder import SHIPPED, for_inference, load_encoder
+from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.image_input import normalise
 from scrpriors.output_paths import check_output_file
 from scrpriors.pretrain.real_scenes import read_scans, select_scan_frames
 from scrpriors.pretrain.views import SceneViews, load_rooms
 from scrpriors.progress import progress
 from scrpriors.resumable import RunClock, check_finite, restore_torch_rng, torch_rng_state, warmup_then_linear_decay
-from scrpriors.runtime import autocast, inference_context
+from scrpriors.runtime import inference_context
 from scrpriors.settings import plain_setting
+from scrpriors.training_precision import loss_scaler, training_autocast
 
 logger = logging.getLogger(__name__)
 
@@ -248,18 +250,20 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
 
     bar = progress(config.steps, "depth network", "step", initial=run.step, leave=True)
     run.decoder.train()
+    scaler = loss_scaler(device)
     while run.step < config.steps:
         factor = warmup_then_linear_decay(run.step, config.warmup_steps, config.steps)
         for group in run.optimizer.param_groups:
             group["lr"] = config.lr * factor
         features, focal, truth = _batch(training, config.batch_size, generator, device)
-        with autocast(device):
+        with training_autocast(device):
             output = run.decoder(features, focal)
         loss = depth_loss(output.float(), focal, truth)
         check_finite(loss.item(), run.step, "depth-network training", "a lower --lr or another --seed")
         run.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        run.optimizer.step()
+        scaler.scale(loss).backward()
+        scaler.step(run.optimizer)
+        scaler.update()
         run.step += 1
         bar.update()
         if run.step % 50 == 0:

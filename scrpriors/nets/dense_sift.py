@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from scrpriors.nets.encoder import FEATURE_DIM, IMAGE_MEAN, IMAGE_STD, OUTPUT_STRIDE
+from scrpriors.nets.features_contract import FEATURE_DIM, IMAGE_MEAN, IMAGE_STD, OUTPUT_STRIDE
 
 SOURCE = "dense-sift"
 PATCH_SIZES = (8, 16, 32, 64)

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from scrpriors.nets.encoder import FEATURE_DIM, OUTPUT_STRIDE
+from scrpriors.nets.features_contract import FEATURE_DIM, OUTPUT_STRIDE
 
 REFERENCE_FOCAL_PX = 256.0
 """Focal length of the canonical camera, in pixels of the network's input image."""

@@ -20,14 +20,9 @@ from scrpriors.runtime import autocast_dtype
 
 logger = logging.getLogger(__name__)
 
-OUTPUT_STRIDE = 8
-FEATURE_DIM = 512
 SHIPPED = "scrpriors"
 """Name of the encoder weights that ship in the package (scrpriors/weights/encoder.pt)."""
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "encoder.pt"
-IMAGE_MEAN = 0.4
-IMAGE_STD = 0.25
-"""Grayscale in [0, 1] is normalised as (x - IMAGE_MEAN) / IMAGE_STD, as ACE does."""
 
 
 class Encoder(nn.Module):

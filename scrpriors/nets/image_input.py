@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from scrpriors.geometry import Intrinsics
-from scrpriors.nets.encoder import IMAGE_MEAN, IMAGE_STD, OUTPUT_STRIDE
+from scrpriors.nets.features_contract import IMAGE_MEAN, IMAGE_STD, OUTPUT_STRIDE
 from scrpriors.runtime import inference_context
 
 SHORT_SIDE = 480

@@ -78,6 +78,17 @@ def main_decides(flags: tuple[bool, ...], processes: Processes, device: torch.de
     return tuple(bool(flag) for flag in decided.tolist())
 
 
+def every_value(value: float, processes: Processes, device: torch.device) -> list[float]:
+    """Every process's `value`, in rank order, on every process: a sum of vectors that are
+    zero but at each process's own place (NaN and inf survive the sum)."""
+    if processes.count == 1:
+        return [value]
+    values = torch.zeros(processes.count, dtype=torch.float64, device=device)
+    values[processes.rank] = value
+    dist.all_reduce(values)
+    return values.tolist()
+
+
 def barrier(processes: Processes) -> None:
     """Wait until every process has come here."""
     if processes.count > 1:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from scrpriors.nets.encoder import OUTPUT_STRIDE
+from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import feature_pixels
 

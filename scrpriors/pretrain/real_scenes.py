@@ -10,7 +10,6 @@ from typing import Protocol
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically
 from scrpriors.data.loader import load_scene
@@ -18,6 +17,7 @@ from scrpriors.data.scene import DatasetError, Frame, Scene
 from scrpriors.geometry import Intrinsics
 from scrpriors.nets.image_input import to_gray
 from scrpriors.pretrain.views import CACHE_FORMAT, SceneViews, load_views, save_views
+from scrpriors.progress import track
 
 logger = logging.getLogger(__name__)
 
@@ -112,8 +112,8 @@ def read_scans(selected: dict[Path, list[Frame]], cache: Path, config: ScanSetti
     for folder, frames in selected.items():
         path = cache / _cache_name(folder, frames, config)
         if not path.is_file():
-            progress = tqdm(frames, desc=folder.name, unit="frame", disable=None)
-            views = [_training_view(frame, config.width, config.height) for frame in progress]
+            views = [_training_view(frame, config.width, config.height)
+                     for frame in track(frames, desc=folder.name, unit="frame")]
             gray, depth, intrinsics = (np.stack(parts) for parts in zip(*views, strict=True))
             scan = SceneViews(str(folder), gray, depth, np.stack([f.cam_to_world for f in frames]), intrinsics)
             write_atomically(path, lambda target, scan=scan: save_views(target, scan))

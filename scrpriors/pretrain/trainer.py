@@ -14,20 +14,12 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically, write_text_atomically
 from scrpriors.data.loader import SEVEN_SCENES_LAYOUTS, detect_layout
 from scrpriors.data.synthetic.textures import PHOTOS
-from scrpriors.nets.encoder import (
-    OUTPUT_STRIDE,
-    SHIPPED,
-    SHIPPED_WEIGHTS,
-    Encoder,
-    load_encoder,
-    random_encoder,
-    weights_digest,
-)
+from scrpriors.nets.encoder import SHIPPED, SHIPPED_WEIGHTS, Encoder, load_encoder, random_encoder, weights_digest
+from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import normalise
 from scrpriors.output_paths import check_output_file
@@ -38,6 +30,7 @@ from scrpriors.pretrain.losses import coordinate_loss, descriptor_loss, match_pr
 from scrpriors.pretrain.pairs import Pair, photo_pair, scene_pair
 from scrpriors.pretrain.real_scenes import read_scans, select_scan_frames
 from scrpriors.pretrain.views import SceneViews, load_rooms
+from scrpriors.progress import progress
 from scrpriors.resumable import (
     RunClock,
     check_finite,
@@ -45,8 +38,8 @@ from scrpriors.resumable import (
     torch_rng_state,
     warmup_then_linear_decay,
 )
-from scrpriors.runtime import autocast
 from scrpriors.settings import plain_setting
+from scrpriors.training_precision import loss_scaler, training_autocast
 
 logger = logging.getLogger(__name__)
 
@@ -89,6 +82,7 @@ class _Run:
         config: PretrainConfig,
         processes: Processes,
         initial: tuple[Encoder | None, dict | None],
+        device: torch.device,
     ) -> None:
         self.config = config
         self.processes = processes
@@ -105,6 +99,7 @@ class _Run:
             ],
             weight_decay=config.weight_decay,
         )
+        self.scaler = loss_scaler(device)
         self.step = 0
         self.seconds = 0.0
         self.history: list[dict] = []
@@ -135,28 +130,21 @@ class _Run:
             "encoder": self.encoder.state_dict(),
             "heads": self.heads.state_dict(),
             "optimizer": self.optimizer.state_dict(),
+            "scaler": self.scaler.state_dict(),
             "rng_by_rank": rng_by_rank,
             "origin": self.origin,
             "data": {name: plain_setting(getattr(self.config, name)) for name in DATA_SETTINGS},
         }
 
-    def restore(self, state: dict, path: Path) -> None:
-        saved_count = len(state["rng_by_rank"])
-        if saved_count != self.processes.count:
-            raise ValueError(
-                f"{path}: this run was trained on {saved_count} process(es), not {self.processes.count}; resume "
-                f"with the same count (torchrun --nproc-per-node {saved_count}, or no torchrun for 1) "
-                "or start in a new --out folder"
-            )
-        for name, value in state["data"].items():
-            if plain_setting(getattr(self.config, name)) != value:
-                raise ValueError(
-                    f"{path}: this run was trained with {name} = {value}, not {getattr(self.config, name)}; "
-                    f"resume with --{name.replace('_', '-')} {value} or start in a new --out folder"
-                )
+    def restore(self, state: dict) -> None:
+        """Continue from `state`, checked beforehand by `_check_resumable`. A checkpoint
+        without a loss scale (written on the CPU, in bf16, or before there was one) leaves a
+        fresh scale to a run in fp16, and a run that needs none ignores a saved one."""
         self.encoder.load_state_dict(state["encoder"])
         self.heads.load_state_dict(state["heads"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.scaler.is_enabled() and state.get("scaler"):
+            self.scaler.load_state_dict(state["scaler"])
         self.step, self.seconds, self.history = state["step"], state["seconds"], state["history"]
         self.sessions = state["sessions"]
         self.origin = state.get("origin")  # as it was when the run began, even if that file has changed since
@@ -167,10 +155,45 @@ class _Run:
             group["peak"] = peak
 
 
+def _check_resumable(checkpoint: Path, config: PretrainConfig) -> int | None:
+    """The process count of the run saved in `checkpoint` (None when there is none); refused
+    unless it was trained on the same data and starting weights. Called before any room is
+    rendered or scan read; memory-mapped, so that only these few entries are read."""
+    if not checkpoint.is_file():
+        return None
+    state = torch.load(checkpoint, map_location="cpu", weights_only=True, mmap=True)
+    for name, value in state["data"].items():
+        if plain_setting(getattr(config, name)) != value:
+            raise ValueError(
+                f"{checkpoint}: this run was trained with {name} = {value}, not {getattr(config, name)}; "
+                f"resume with --{name.replace('_', '-')} {value} or start in a new --out folder"
+            )
+    return len(state["rng_by_rank"])
+
+
+def _check_process_count(saved_count: int | None, checkpoint: Path, processes: Processes) -> None:
+    if saved_count is not None and saved_count != processes.count:
+        raise ValueError(
+            f"{checkpoint}: this run was trained on {saved_count} process(es), not {processes.count}; resume "
+            f"with the same count (torchrun --nproc-per-node {saved_count}, or no torchrun for 1) "
+            "or start in a new --out folder"
+        )
+
+
+def _check_finite_everywhere(loss: float, step: int, processes: Processes, device: torch.device) -> None:
+    """Stop every process together when the loss is not a number on any of them: a process
+    that stopped alone would leave the others waiting in the gradients' all-reduce forever."""
+    advice = "a lower --lr or --head-lr, or another --seed"
+    losses = distributed.every_value(loss, processes, device)
+    for rank, value in enumerate(losses):
+        what = "pre-training" if processes.count == 1 else f"pre-training on process {rank} of {processes.count}"
+        check_finite(value, step, what, advice)
+
+
 def _features(encoder: Encoder, pairs: list[Pair], device: torch.device) -> torch.Tensor:
     """(2P, 512, h, w) fp32 features of every pair's two images."""
     images = torch.cat([normalise(image) for pair in pairs for image in (pair.gray_a, pair.gray_b)])
-    with autocast(device):
+    with training_autocast(device):
         return encoder(images.to(device, memory_format=torch.channels_last)).float()
 
 
@@ -193,7 +216,7 @@ def _step_losses(run: _Run, pairs: list[Pair], device: torch.device) -> tuple[to
         )
         if pair.scene >= 0:
             head = run.heads[pair.scene]
-            with autocast(device):
+            with training_autocast(device):
                 for view_features, coords in ((features_a, pair.coords_a), (features_b, pair.coords_b)):
                     coordinate.append(coordinate_loss(head, view_features, torch.from_numpy(coords).to(device)))
     zero = torch.zeros((), device=device)
@@ -334,10 +357,13 @@ def pretrain_encoder(
         raise ValueError(
             f"--width and --height must be multiples of {OUTPUT_STRIDE}, not {config.width}x{config.height}"
         )
+    # The saved run is compared first: a refused resume renders and reads nothing.
+    saved_count = _check_resumable(out / "checkpoint.pt", config)
     scan_frames = select_scan_frames(config.scenes, config)
     initial = _initial_encoder(config)
     processes, device = distributed.join(device)
     try:
+        _check_process_count(saved_count, out / "checkpoint.pt", processes)
         return _train(out, config, device, processes, scan_frames, initial, arguments)
     finally:
         distributed.leave(processes)
@@ -364,23 +390,21 @@ def _train(
         distributed.barrier(processes)
     room_range, scan_range = range(len(rooms)), range(len(rooms), len(scenes))
     validation = _validation_pairs(held_out, config)
-    run = _Run(scenes, config, processes, initial)
+    run = _Run(scenes, config, processes, initial, device)
     # On the device before restoring, so that the optimizer's saved moments follow the
     # parameters there, whichever device the checkpoint was written on.
     run.encoder.to(device, memory_format=torch.channels_last)
     run.heads.to(device)
     checkpoint = out / "checkpoint.pt"
     if checkpoint.is_file():
-        run.restore(torch.load(checkpoint, map_location="cpu", weights_only=True), checkpoint)
+        run.restore(torch.load(checkpoint, map_location="cpu", weights_only=True))
         logger.info("resuming from step %d of %d (%s)", run.step, config.steps, checkpoint)
     if not run.history and processes.is_main:
         run.history.append({"step": 0, **_validate(run.encoder, validation, device)})
     run.sessions.append(_new_session(run, config, device, arguments))
     clock = RunClock(run.seconds, config.checkpoint_minutes, config.max_minutes)
     parameters = [*run.encoder.parameters(), *run.heads.parameters()]
-    progress = tqdm(
-        total=config.steps, initial=run.step, desc="pretrain", unit="step", disable=None if processes.is_main else True
-    )
+    bar = progress(config.steps, "pretrain", "step", initial=run.step, leave=True, shown=processes.is_main)
 
     saved = False
 
@@ -398,15 +422,18 @@ def _train(
             pairs = _draw_pairs(run, scenes, room_range, scan_range)
             descriptor, coordinate = _step_losses(run, pairs, device)
             loss = descriptor + config.coordinate_weight * coordinate
-            check_finite(loss.item(), run.step, "pre-training", "a lower --lr or --head-lr, or another --seed")
+            _check_finite_everywhere(loss.item(), run.step, processes, device)
             run.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            # Scaled gradients are averaged: every process then finds the same infinities,
+            # and skips the same steps with the same scale.
+            run.scaler.scale(loss).backward()
             distributed.average_gradients(parameters, processes)
-            run.optimizer.step()
+            run.scaler.step(run.optimizer)
+            run.scaler.update()
             run.step += 1
-            progress.update()
+            bar.update()
             if run.step % 50 == 0 and processes.is_main:
-                progress.set_postfix(descriptor=f"{descriptor.item():.3f}", coordinate_m=f"{coordinate.item():.3f}")
+                bar.set_postfix(descriptor=f"{descriptor.item():.3f}", coordinate_m=f"{coordinate.item():.3f}")
                 logger.info(
                     "step %d lr %.2e descriptor %.4f coordinate %.4f m",
                     run.step,
@@ -431,7 +458,7 @@ def _train(
         if processes.count == 1:
             save()
         raise
-    progress.close()
+    bar.close()
     if not saved:
         # A finished run started again writes only what is missing, decided by one process for all.
         (missing,) = distributed.main_decides((not (out / "encoder.pt").is_file(),), processes, device)

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
-from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically
 from scrpriors.data.synthetic.renderer import Renderer
@@ -18,6 +17,7 @@ from scrpriors.data.synthetic.rooms import generate_room
 from scrpriors.data.synthetic.trajectory import camera_path
 from scrpriors.geometry import Intrinsics
 from scrpriors.nets.image_input import to_gray
+from scrpriors.progress import track
 
 logger = logging.getLogger(__name__)
 
@@ -106,7 +106,7 @@ def load_rooms(folder: Path, seeds: list[int], config: RenderSettings) -> list[S
     """The rooms' views, rendering (with progress) those not yet in `folder`."""
     folder.mkdir(parents=True, exist_ok=True)
     rooms = []
-    for seed in tqdm(seeds, desc="rooms", unit="room", disable=None):
+    for seed in track(seeds, desc="rooms", unit="room"):
         path = folder / f"room-{seed:06d}-{_render_settings(config)}.npz"
         if not path.is_file():
             write_atomically(path, lambda target, seed=seed: save_views(target, render_room(seed, config)))

@@ -29,7 +29,9 @@ class ReconstructConfig:
         "none", "reconstruction prior applied in every round (see `scrpriors map --help`)", choices=tuple(PRIORS)
     )
     prior_weight: float | None = setting(None, "weight of the prior term; default: the paper's ACE0 weight", minimum=0)
-    laplace_mu: float = setting(1.73, "location of the Laplace depth prior, metres", above=0)
+    laplace_mu: float = setting(
+        1.73, "location of the Laplace depth prior, metres; also the depth of the 'laplace' seed's plane", above=0
+    )
     laplace_b: float = setting(0.6, "scale of the Laplace depth prior, metres", above=0)
     diffusion_prior: str = setting("rooms", "diffusion prior for --prior diffusion: a shipped name or a file")
     focal: float | None = setting(
@@ -79,7 +81,12 @@ class ReconstructConfig:
     min_lr: float = setting(5e-4, "learning rate at the start of the warm-up and the end of the cool-down", above=0)
     max_lr: float = setting(3e-3, "learning rate between warm-up and cool-down", above=0)
     refinement_lr: float = setting(1e-3, "learning rate of the pose and focal refinement", above=0)
-    registration_confidence: int = setting(500, "inliers (10 px) that make an image registered and mapped", minimum=0)
+    registration_confidence: int = setting(
+        500,
+        "inliers (10 px) above which an image is mapped in the next round; a selection for training, not the "
+        "registration criterion (more than 1000 inliers, the paper's)",
+        minimum=0,
+    )
     registration_iterations: int = setting(2000, "most RANSAC iterations to register an image", minimum=1)
     max_rounds: int = setting(100, "most mapping rounds", minimum=1)
     final_iterations: int = setting(
@@ -97,8 +104,11 @@ class ReconstructConfig:
     def __post_init__(self) -> None:
         check_settings(self)
         check_order(self, "min_lr", "max_lr")
-        seeding_or_scale = self.seed_without_depth == "network" or self.init == "colmap"
-        check_prior_settings(self, also_read=("depth_network",) if seeding_or_scale else ())
+        # The seed without measured depth, and COLMAP's metric scale, read these too.
+        network = self.seed_without_depth == "network" or self.init == "colmap"
+        plane = self.seed_without_depth == "laplace" or self.init == "colmap"
+        also_read = ("depth_network",) * network + ("laplace_mu",) * plane
+        check_prior_settings(self, also_read=also_read)
         bad = [f for f in self.focal_search if not (math.isfinite(f) and f > 0)]
         if bad:
             raise ValueError(f"--focal-search takes positive multiples of the focal length; got {bad[0]!r}")

@@ -23,7 +23,7 @@ from scrpriors.mapping.augment import augment_view
 from scrpriors.mapping.buffer import sample_view
 from scrpriors.mapping.config import MappingConfig
 from scrpriors.monodepth.network import DepthNetwork, append_network_maps, predicted_maps
-from scrpriors.nets.encoder import FEATURE_DIM
+from scrpriors.nets.features_contract import FEATURE_DIM
 from scrpriors.nets.image_input import to_gray
 from scrpriors.progress import progress, track
 from scrpriors.runtime import inference_context

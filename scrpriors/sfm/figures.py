@@ -44,7 +44,8 @@ def rounds_plot(path: Path, rounds: list[int], registered_percent: list[float], 
     plt = pyplot()
     figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.5))
     left.plot(rounds, registered_percent, "o-")
-    left.set(xlabel="round (0 = seed, last = final refit)", ylabel="registered images (%)", ylim=(0, 100))
+    left.set(xlabel="round (0 = seed, last = final refit)", ylabel="images above the round threshold (%)",
+             ylim=(0, 100))
     left.grid(alpha=0.3)
     right.plot(rounds, focal_px, "o-")
     right.set(xlabel="round", ylabel="focal length (px)")

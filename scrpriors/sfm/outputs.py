@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,17 +19,16 @@ from scrpriors.nets.head import Head
 from scrpriors.sfm.config import ReconstructConfig
 from scrpriors.sfm.figures import rounds_plot, top_view
 from scrpriors.sfm.inputs import ReconstructionInput
-from scrpriors.sfm.poses_file import PoseEntry, write_poses_file
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, is_registered, write_poses_file
 from scrpriors.sfm.registration import Registration, with_focal_factor
-
-if TYPE_CHECKING:
-    from scrpriors.sfm.reconstruct import RoundRecord
+from scrpriors.sfm.rounds import RoundRecord
 
 POSES_FILE = "poses_final.txt"
 MAP_FILE = "map.pt"
 PLY_FILE = "point_cloud.ply"
 POINTS_PER_IMAGE = 1000
 """Most points of one image in the exported point cloud and COLMAP model."""
+REGISTERED_RULE = f"more than {PAPER_MIN_CONFIDENCE} inliers (10 px) against the final map, the paper's criterion"
 
 
 def _subsample(count: int, rng: np.random.Generator) -> np.ndarray:
@@ -38,7 +36,12 @@ def _subsample(count: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _summary(
-    inputs: ReconstructionInput, registered_n: np.ndarray, focal: float, history: list[RoundRecord], points: int
+    inputs: ReconstructionInput,
+    registered_n: np.ndarray,
+    focal: float,
+    history: list[RoundRecord],
+    points: int,
+    selection_confidence: int,
 ) -> str:
     count = len(inputs)
     lines = [
@@ -47,11 +50,19 @@ def _summary(
         f"{int(registered_n.sum())} of {count} images registered ({100 * registered_n.mean():.1f} %), "
         f"focal length {focal:.1f} px, {points} points, {sum(r.seconds for r in history) / 60:.1f} min.",
         "",
+        f"Registered: {REGISTERED_RULE}. Only registered images are in {PLY_FILE}, transforms.json and "
+        f"colmap/, and `evaluate-poses` counts the same ones; {POSES_FILE} lists every image with its count.",
+        "",
     ]
     if registered_n.sum() <= 1:
-        lines += ["**Nothing registered beyond the seed image**: the poses file lists every image with its best "
-                  "pose and inlier count, none above the threshold.", ""]
-    lines += ["| round | images mapped | registered after | focal px | iterations | seconds |",
+        what = ("No image registered, not even the seed" if registered_n.sum() == 0
+                else "Nothing registered beyond the seed image")
+        lines += [f"**{what}**: the poses file lists every image with its best pose and inlier count.", ""]
+    # The rounds count their own selection, which can differ from the registered images above.
+    selected = f"above {selection_confidence} inliers"
+    lines += [f"Each mapping round trains on the images {selected} (--registration-confidence), a selection "
+              "for training, not the registration criterion.", "",
+              f"| round | images mapped | {selected} after | focal px | iterations | seconds |",
               "|---|---|---|---|---|---|"]
     for r in history:
         name = "seed" if r.round == 0 else ("final refit" if r is history[-1] else str(r.round))
@@ -70,7 +81,8 @@ def write_outputs(
     config: ReconstructConfig,
     history: list[RoundRecord],
 ) -> None:
-    registered_n = registration.inliers_n > config.registration_confidence
+    # Exported and counted: the paper's registered images, not the rounds' training selection.
+    registered_n = is_registered(registration.inliers_n)
     rng = np.random.default_rng(config.seed)
     entries, colmap_images, nerf_frames, clouds, colours = [], [], [], [], []
     for index, frame in enumerate(inputs.frames):
@@ -104,8 +116,10 @@ def write_outputs(
                     [100 * r.registered / len(inputs) for r in history], [r.focal for r in history])
         write_text_atomically(staging / "summary.md",
                               _summary(inputs, registered_n, inputs.frames[0].intrinsics.fx * focal_factor,
-                                       history, len(cloud_n3)))
+                                       history, len(cloud_n3), config.registration_confidence))
         write_text_atomically(staging / "reconstruction.json", json.dumps(
             {"images": len(inputs), "registered": int(registered_n.sum()),
+             "registered_min_inliers": PAPER_MIN_CONFIDENCE,
+             "round_selection_min_inliers": config.registration_confidence,
              "focal_px": inputs.frames[0].intrinsics.fx * focal_factor,
              "rounds": [asdict(r) for r in history]}, indent=2) + "\n")

@@ -1,6 +1,12 @@
 """ACE0's pose file: `name qw qx qy qz tx ty tz focal confidence` per image, the pose
 world-to-camera (OpenCV axes), the focal length in pixels of the original image, the
-confidence an inlier count. ACE's relocalization files (11 fields) read as well."""
+confidence an inlier count. ACE's relocalization files (11 fields) read as well.
+
+Which images of a pose file count as registered is decided here, once, for every reader of
+it (the exports of `reconstruct`, its summary, `evaluate-poses`): more than
+PAPER_MIN_CONFIDENCE inliers, the paper's criterion. The mapping rounds of `reconstruct`
+choose the images they train on with a threshold of their own (--registration-confidence);
+that is a selection for training, not this."""
 
 from __future__ import annotations
 
@@ -13,6 +19,9 @@ from scrpriors.atomic import write_text_atomically
 from scrpriors.geometry import cam_to_world_from_world_to_cam_fields
 from scrpriors.localize.pose_file import world_to_cam_fields
 
+PAPER_MIN_CONFIDENCE = 1000
+"""Inliers (10 px) an image needs more than to count as registered (ACE0 and the paper)."""
+
 
 @dataclass(frozen=True)
 class PoseEntry:
@@ -21,6 +30,11 @@ class PoseEntry:
     focal: float
     """nan where the file holds none (ACE's format)."""
     confidence: int
+
+
+def is_registered(confidence: np.ndarray | int, min_confidence: int = PAPER_MIN_CONFIDENCE) -> np.ndarray | bool:
+    """Whether a confidence (or an array of them) counts as registered: strictly above the threshold."""
+    return np.asarray(confidence) > min_confidence
 
 
 def pose_entry_line(entry: PoseEntry) -> str:

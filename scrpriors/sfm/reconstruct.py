@@ -35,7 +35,9 @@ from scrpriors.sfm.config import ACE0_PRIOR_WEIGHTS, ReconstructConfig
 from scrpriors.sfm.features import MEASURED, FeatureCache, build_feature_cache
 from scrpriors.sfm.inputs import ReconstructionInput
 from scrpriors.sfm.outputs import write_outputs
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, is_registered
 from scrpriors.sfm.registration import Registration, register_images, with_focal_factor
+from scrpriors.sfm.rounds import RoundRecord, rounds_over
 from scrpriors.sfm.schedule import OneCycle, WarmupCooldown
 from scrpriors.sfm.seeding import ROUND_TAU, choose_seed, search_focal
 from scrpriors.sfm.training import TrainingPlan, train_head
@@ -44,36 +46,6 @@ logger = logging.getLogger(__name__)
 
 STATE = "state.pt"
 """The work folder's state after the last finished stage."""
-
-STOP_PERCENT = 99
-MIN_GAIN_PERCENT = 1
-"""ACE0's stopping rule: all but 1 % registered, or less than 1 % gained over the best round."""
-
-
-def rounds_over(registered: int, best_registered: int, images: int, number: int, max_rounds: int) -> bool:
-    """ACE0's stopping rule after round `number`, in whole images and percent so that float
-    rounding cannot decide it (9 - 8 of 100 images is a gain of 1 %, yet 0.09 - 0.08 < 0.01)."""
-    return (
-        100 * registered >= STOP_PERCENT * images
-        or 100 * (registered - best_registered) < MIN_GAIN_PERCENT * images
-        or number >= max_rounds
-        or registered == 0
-    )
-
-
-@dataclass
-class RoundRecord:
-    round: int
-    """0 for the seed."""
-    mapped: int
-    """Images mapped in this round."""
-    registered: int
-    """Images registered after it."""
-    focal: float
-    """Focal length of the first image after it, original pixels."""
-    iterations: int
-    seconds: float
-
 
 @dataclass
 class ReconstructionResult:
@@ -281,8 +253,9 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
     seconds = time.perf_counter() - start
     record = RoundRecord(number, len(images), int(registered.sum()), run.focal_px(focal_factor),
                          outcome.iterations, seconds)
-    logger.info("round %d: %d images mapped in %d iterations, %d of %d registered, focal %.1f px (%.0f s)",
-                number, len(images), outcome.iterations, record.registered, len(run.inputs), record.focal, seconds)
+    logger.info("round %d: %d images mapped in %d iterations; %d of %d above %d inliers, focal %.1f px (%.0f s)",
+                number, len(images), outcome.iterations, record.registered, len(run.inputs),
+                config.registration_confidence, record.focal, seconds)
     best_registered = max(r.registered for r in state.history)
     finished = rounds_over(record.registered, best_registered, len(run.inputs), number, config.max_rounds)
     return _State(number, head.state_dict(), registration.world_to_cam_n44, registration.inliers_n,
@@ -352,6 +325,8 @@ def reconstruct(
     history = state.history + [final]
     write_outputs(out, inputs, registration, focal_factor, head, identity, config, history)
     work.remove()
-    result = ReconstructionResult(out, len(inputs), final.registered, history, final.focal, seconds)
-    logger.info("%d of %d images registered; written to %s (%.0f s)", result.registered, result.images, out, seconds)
+    registered = int(is_registered(registration.inliers_n).sum())
+    result = ReconstructionResult(out, len(inputs), registered, history, final.focal, seconds)
+    logger.info("%d of %d images registered (more than %d inliers); written to %s (%.0f s)", registered,
+                len(inputs), PAPER_MIN_CONFIDENCE, out, seconds)
     return result

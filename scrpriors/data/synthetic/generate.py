@@ -8,7 +8,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from scrpriors.atomic import atomic_folder
 from scrpriors.data.ace_format import make_split_folders, write_frame_geometry
@@ -19,6 +18,7 @@ from scrpriors.data.synthetic.rooms import LAYOUTS, VARIANTS, generate_room
 from scrpriors.data.synthetic.trajectory import GAZES, camera_path
 from scrpriors.export.ply import write_ply
 from scrpriors.geometry import Intrinsics
+from scrpriors.progress import track
 from scrpriors.settings import check_settings, option_name, setting
 
 logger = logging.getLogger(__name__)
@@ -63,7 +63,7 @@ class SyntheticScene:
 
 def _write_split(folder: Path, renderer: Renderer, poses: list[np.ndarray], intrinsics: Intrinsics, desc: str) -> None:
     make_split_folders(folder, with_depth=True)
-    for i, cam_to_world in enumerate(tqdm(poses, desc=desc, unit="frame", leave=False, disable=None)):
+    for i, cam_to_world in enumerate(track(poses, desc=desc, unit="frame")):
         rgb, depth = renderer.render(cam_to_world, intrinsics)
         stem = f"frame-{i:06d}"
         if not cv2.imwrite(str(folder / "rgb" / f"{stem}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):

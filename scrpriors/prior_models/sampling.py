@@ -12,7 +12,7 @@ from scrpriors.eval.figures import point_cloud_gallery
 from scrpriors.export.ply import write_ply
 from scrpriors.nets.diffusion import POINT_SCALE, Diffusion
 from scrpriors.output_paths import check_new_folder
-from scrpriors.priors.diffusion_model import load_diffusion_model
+from scrpriors.prior_models.diffusion_model import load_diffusion_model
 from scrpriors.runtime import autocast
 
 

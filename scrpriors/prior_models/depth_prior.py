@@ -9,10 +9,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from scrpriors.atomic import write_text_atomically
 from scrpriors.data.scene import Scene
+from scrpriors.progress import track
 
 logger = logging.getLogger(__name__)
 FORMAT = "scrpriors-depth-prior"
@@ -44,7 +44,7 @@ def fit_depth_prior(scenes: list[Scene], max_frames: int = 100, seed: int = 0) -
     rng = np.random.default_rng(seed)
     chosen = rng.choice(len(frames), size=min(max_frames, len(frames)), replace=False)
     depths = []
-    for index in tqdm(sorted(chosen), desc="depth maps", unit="map", leave=False, disable=None):
+    for index in track(sorted(chosen), desc="depth maps", unit="map"):
         depth = frames[index].load_depth_m()
         depths.append(depth[depth > 0])
     mu, b = fit_laplace(np.concatenate(depths))

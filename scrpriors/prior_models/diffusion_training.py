@@ -12,14 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from scrpriors.atomic import write_atomically
 from scrpriors.nets.diffusion import Diffusion
 from scrpriors.nets.pvcnn import PVCNN2
 from scrpriors.output_paths import check_output_file
-from scrpriors.priors.diffusion_model import save_diffusion_model
-from scrpriors.priors.point_clouds import find_point_clouds, load_centred, training_sample
+from scrpriors.prior_models.diffusion_model import save_diffusion_model
+from scrpriors.prior_models.point_clouds import find_point_clouds, load_centred, training_sample
+from scrpriors.progress import progress, track
 from scrpriors.resumable import (
     RunClock,
     check_finite,
@@ -27,8 +27,8 @@ from scrpriors.resumable import (
     torch_rng_state,
     warmup_then_linear_decay,
 )
-from scrpriors.runtime import autocast
 from scrpriors.settings import check_settings, setting
+from scrpriors.training_precision import loss_scaler, training_autocast
 
 logger = logging.getLogger(__name__)
 
@@ -80,26 +80,38 @@ def _record(sources: list[Path], config: DiffusionTrainConfig, state: dict) -> d
     }
 
 
+def _check_resumable(checkpoint: Path, config: DiffusionTrainConfig) -> None:
+    """Refuse to resume a run of another network width; memory-mapped, so that only the
+    width is read."""
+    if not checkpoint.is_file():
+        return
+    saved = torch.load(checkpoint, map_location="cpu", weights_only=True, mmap=True)
+    if saved["width"] != config.width:
+        raise ValueError(
+            f"{checkpoint}: trained with --width {saved['width']}, not {config.width}; resume with "
+            f"--width {saved['width']} or start in a new --out folder"
+        )
+
+
 def train_diffusion_prior(
     sources: list[Path], out: Path, config: DiffusionTrainConfig, device: torch.device
 ) -> DiffusionTrainResult:
     """Train (or resume) in `out`: checkpoint.pt, and prior.pt loadable by `--diffusion-prior`."""
     out = Path(out)
-    check_output_file(out / "checkpoint.pt", "the run's checkpoints")
+    checkpoint = check_output_file(out / "checkpoint.pt", "the run's checkpoints")
+    _check_resumable(checkpoint, config)  # before the clouds are read: a refused resume reads none
     files = find_point_clouds(sources)
     rng = np.random.default_rng(config.seed)
-    clouds = [load_centred(path, rng) for path in tqdm(files, desc="point clouds", unit="cloud", disable=None)]
+    clouds = [load_centred(path, rng) for path in track(files, desc="point clouds", unit="cloud")]
     logger.info("%d point clouds, %d points in all", len(clouds), sum(map(len, clouds)))
     torch.manual_seed(config.seed)
     model = PVCNN2(width=config.width).to(device).train()
     diffusion = Diffusion().to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr)
+    scaler = loss_scaler(device)
     state = {"step": 0, "seconds": 0.0, "losses": []}
-    checkpoint = out / "checkpoint.pt"
     if checkpoint.is_file():
         saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
-        if saved["width"] != config.width:
-            raise ValueError(f"{checkpoint}: trained with --width {saved['width']}; resume with the same width")
         model.load_state_dict(saved["model"])
         optimizer.load_state_dict(saved["optimizer"])
         rng.bit_generator.state = saved["numpy_rng"]
@@ -121,7 +133,7 @@ def train_diffusion_prior(
         write_atomically(checkpoint, lambda path: torch.save(payload, path))
         save_diffusion_model(out / "prior.pt", model, _record(files, config, state))
 
-    progress = tqdm(total=config.steps, initial=state["step"], desc="diffusion prior", unit="step", disable=None)
+    bar = progress(config.steps, "diffusion prior", "step", initial=state["step"], leave=True)
     try:
         while state["step"] < config.steps:
             for group in optimizer.param_groups:
@@ -132,20 +144,22 @@ def train_diffusion_prior(
                     for _ in range(config.batch_size)
                 ]
             )
-            with autocast(device):
+            with training_autocast(device):
                 loss = diffusion.loss(model, torch.from_numpy(batch).to(device))
             loss_value = loss.item()
             check_finite(loss_value, state["step"], "diffusion prior training", "a lower --lr or --grad-clip")
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            scaler.scale(loss).backward()
+            scaler.unscale_(optimizer)  # clip the true gradients, not the scaled ones
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            optimizer.step()
+            scaler.step(optimizer)
+            scaler.update()
             state["step"] += 1
             state["losses"].append(loss_value)
-            progress.update()
+            bar.update()
             if state["step"] % 50 == 0:
                 recent = float(np.mean(state["losses"][-50:]))
-                progress.set_postfix(loss=f"{recent:.4f}")
+                bar.set_postfix(loss=f"{recent:.4f}")
                 logger.info("step %d loss %.4f", state["step"], recent)
             out_of_time = clock.out_of_time()
             if clock.checkpoint_due() or out_of_time or state["step"] == config.steps:
@@ -156,7 +170,7 @@ def train_diffusion_prior(
     except KeyboardInterrupt:
         save()
         raise
-    progress.close()
+    bar.close()
     if not (out / "prior.pt").is_file():
         save()
     recent = float(np.mean(state["losses"][-100:])) if state["losses"] else float("nan")

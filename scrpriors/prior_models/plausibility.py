@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from scrpriors.nets.diffusion import Diffusion
-from scrpriors.priors.point_clouds import training_sample
+from scrpriors.prior_models.point_clouds import training_sample
 from scrpriors.runtime import inference_context
 
 
