@@ -1,5 +1,7 @@
 """GLACE heads (global descriptor, position decoder) and ensembles of heads, on small real subsets."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -55,20 +57,50 @@ def test_the_position_decoder_outputs_the_softmax_weighted_centres():
     assert not torch.allclose(out_n3, out_n3[:1]), "each feature gets its own position"
 
 
-def test_an_official_glace_head_loads_with_its_width_and_clusters():
-    conv = {"res3_conv1": (768, 768), "res3_conv2": (768, 768), "res3_conv3": (768, 768)}
-    conv |= {"0c0": (768, 768), "0c1": (768, 768), "0c2": (768, 768), "fc1": (768, 768), "fc2": (768, 768)}
-    conv |= {"fcc": (50, 768), "fc3": (4, 768)}
-    state = {f"{name}.weight": torch.randn(o, i, 1, 1) * 0.01 for name, (o, i) in conv.items()}
-    state |= {f"{name}.bias": torch.zeros(o) for name, (o, _) in conv.items()}
-    reference = Head(torch.randn(50, 3))
-    state |= {
-        name: value for name, value in reference.state_dict().items() if name.endswith("scale") or name == "h_beta"
-    }
-    state["centers"] = torch.randn(1, 50, 3, 1, 1)
+def _official_glace_head(clusters: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """A GLACE head as its code saves one (every tensor .half()): the key names, shapes and
+    buffer values of ACE's head with GLACE's 768-wide input and layers and its `centers`,
+    written out here rather than taken from our Head."""
+    shapes = {name: (768, 768) for name in ("res3_conv1", "res3_conv2", "res3_conv3", "0c0", "0c1", "0c2", "fc1",
+                                             "fc2")}
+    shapes |= {"fcc": (clusters, 768), "fc3": (4, 768)}
+    state = {}
+    for name, (out, inp) in shapes.items():
+        state[f"{name}.weight"] = (torch.randn(out, inp, 1, 1, generator=generator) / inp**0.5).half()
+        state[f"{name}.bias"] = (0.1 * torch.randn(out, generator=generator)).half()
+    buffers = {"max_scale": 4.0, "min_scale": 0.01, "max_inv_scale": 0.25, "h_beta": math.log(2) / 0.75,
+               "min_inv_scale": 100.0}
+    state |= {name: torch.tensor([value]).half() for name, value in buffers.items()}
+    state["centers"] = torch.randn(1, clusters, 3, 1, 1, generator=generator).half()
+    return state
+
+
+def _glace_forward(state: dict[str, torch.Tensor], x_nc: np.ndarray) -> np.ndarray:
+    """GLACE's head computed from the state dict alone (REFERENCE.md, sections 1 and 6)."""
+    def layer(name, x, relu=True):
+        y = x @ state[f"{name}.weight"].float().numpy()[:, :, 0, 0].T + state[f"{name}.bias"].float().numpy()
+        return np.maximum(y, 0) if relu else y
+
+    res = x_nc + layer("res3_conv3", layer("res3_conv2", layer("res3_conv1", x_nc)))
+    res = res + layer("0c2", layer("0c1", layer("0c0", res)))
+    hidden = layer("fc2", layer("fc1", res))
+    logits = layer("fcc", hidden, relu=False)
+    weights = np.exp(logits - logits.max(1, keepdims=True))
+    weights /= weights.sum(1, keepdims=True)
+    origin = weights @ state["centers"].float().numpy().reshape(-1, 3)
+    out = layer("fc3", hidden, relu=False)
+    h = np.logaddexp(0, (math.log(2) / 0.75) * out[:, 3:]) / (math.log(2) / 0.75) + 0.25
+    return out[:, :3] / np.minimum(h, 100.0) + origin
+
+
+def test_an_official_glace_head_loads_and_predicts_as_glace_computes():
+    state = _official_glace_head(50, torch.Generator().manual_seed(0))
     head = Head.from_state_dict(state)
     assert (head.in_channels, head.fc1.weight.shape[0], head.fcc.weight.shape[0]) == (768, GLACE_WIDTH, 50)
-    assert head(torch.randn(3, 768)).shape == (3, 3)
+    x_nc = torch.randn(64, 768, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        ours = head(x_nc).numpy()
+    np.testing.assert_allclose(ours, _glace_forward(state, x_nc.numpy()), rtol=1e-4, atol=1e-4)
 
 
 def test_the_global_noise_is_applied_in_training_only():

@@ -240,15 +240,16 @@ def test_cli_pretrains_on_rooms_and_a_scan_mixed(scannet_export, tmp_path):
     assert {key.split(".")[0] for key in heads} == {"0", "1"}
 
 
-def _train_as_rank(rank: int, out: str, port: int, results: str) -> None:
+def _train_as_rank(rank: int, out: str, port: int, results: str, max_minutes: float | None = None) -> None:
     import os
 
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2")
     os.environ["LOCAL_RANK"] = str(rank)
     torch.set_num_threads(1)
-    result = pretrain_encoder(out, replace(TINY, steps=2, validate_every=10), torch.device("cpu"))
+    config = replace(TINY, steps=2, validate_every=10, max_minutes=max_minutes)
+    result = pretrain_encoder(out, config, torch.device("cpu"))
     with open(f"{results}.{rank}", "w") as file:
-        file.write(result.encoder_sha256)
+        file.write(result.encoder_sha256 if result.step == config.steps else "interrupted")
 
 
 def _free_port() -> int:
@@ -304,6 +305,21 @@ def test_two_processes_train_one_model_and_stay_in_sync(tmp_path):
     assert digests[0] != alone.encoder_sha256
     record = json.loads((tmp_path / "two" / "encoder.json").read_text())
     assert record["runs"][0]["processes"] == 2 and record["steps"] == 2
+
+
+@pytest.mark.slow
+def test_two_processes_resume_an_interrupted_run_to_the_same_weights(tmp_path):
+    import torch.multiprocessing as mp
+
+    straight, resumed = str(tmp_path / "straight"), str(tmp_path / "resumed")
+    mp.spawn(_train_as_rank, args=(str(tmp_path / "a"), _free_port(), straight), nprocs=2)
+    mp.spawn(_train_as_rank, args=(str(tmp_path / "b"), _free_port(), resumed, 0.0), nprocs=2)
+    assert [open(f"{resumed}.{rank}").read() for rank in (0, 1)] == ["interrupted"] * 2
+    mp.spawn(_train_as_rank, args=(str(tmp_path / "b"), _free_port(), resumed), nprocs=2)
+    digests = [open(f"{name}.{rank}").read() for name in (straight, resumed) for rank in (0, 1)]
+    assert len(set(digests)) == 1, "every process of the resumed run ends at the uninterrupted run's weights"
+    record = json.loads((tmp_path / "b" / "encoder.json").read_text())
+    assert [run["processes"] for run in record["runs"]] == [2, 2] and record["runs"][1]["from_step"] > 0
 
 
 @pytest.mark.slow
