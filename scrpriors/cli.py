@@ -34,7 +34,8 @@ from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE
 
 SCENE_HELP = (
     "a scene folder: an ACE split (rgb/, poses/, calibration/[, depth/]), a 7-Scenes scene "
-    "(TrainSplit.txt, seq-XX/), or frame-XXXXXX.color/.depth/.pose files with camera-intrinsics.txt"
+    "(TrainSplit.txt, seq-XX/), frame-XXXXXX.color/.depth/.pose files with camera-intrinsics.txt, a 12-Scenes, "
+    "Cambridge Landmarks or Indoor6 scene as downloaded, or a COLMAP project (images/ + sparse/)"
 )
 
 
@@ -43,14 +44,15 @@ def _add_scene_options(parser: argparse.ArgumentParser, default_split: str) -> N
         "--split",
         default=default_split,
         choices=SPLITS,
-        help=f"7-Scenes split, train or test; other layouts have none (default: {default_split})",
+        help=f"train or test split of 7-Scenes, 12-Scenes, Cambridge Landmarks and Indoor6; other layouts have "
+        f"none (default: {default_split})",
     )
     parser.add_argument(
         "--frames",
         default="all",
         help="frame selection: all, every:K[:OFFSET], blocks:N:even|odd, range:START:STOP (default: all)",
     )
-    parser.add_argument("--layout", default="auto", choices=LAYOUTS, help="folder layout (default: auto-detect)")
+    parser.add_argument("--layout", default="auto", choices=LAYOUTS, help="scene layout (default: auto-detect)")
     parser.add_argument(
         "--pose-list",
         type=Path,
@@ -171,7 +173,10 @@ def _add_reconstruct(commands: argparse._SubParsersAction) -> None:
         "point_cloud.ply, transforms.json (nerfstudio), colmap/ (text model) and summary.md with figures. An "
         "interrupted run resumes from OUT.work/ at the round it was in when started again.",
     )
-    reconstruct.add_argument("images", type=Path, metavar="IMAGES", help="a folder of images, or " + SCENE_HELP)
+    reconstruct.add_argument(
+        "images", type=Path, metavar="IMAGES",
+        help="a folder of images, a video file (every frame, or --frames every:K), or " + SCENE_HELP,
+    )
     reconstruct.add_argument("out", type=Path, metavar="OUT", help="new folder to write")
     reconstruct.add_argument(
         "--depth", type=Path, help="16-bit mm depth PNGs matched by name, for the RGB-D priors (default: the scene's)"

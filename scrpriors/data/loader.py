@@ -6,14 +6,27 @@ import logging
 import re
 from pathlib import Path
 
-from scrpriors.data import ace_format, image_folder, scannet, seven_scenes
+from scrpriors.data import (
+    ace_format,
+    cambridge,
+    colmap_model,
+    image_folder,
+    indoor6,
+    scannet,
+    seven_scenes,
+    twelve_scenes,
+    video,
+)
 from scrpriors.data.pose_list import apply_pose_list, read_pose_list
 from scrpriors.data.scene import DatasetError, Scene
 
 logger = logging.getLogger(__name__)
 
-LAYOUTS = ("auto", "ace", "7scenes", "7scenes-flat", "flat", "scannet", "images")
-"""Folder layouts `load_scene` reads; 'auto' recognises them from the folder's content."""
+LAYOUTS = (
+    "auto", "ace", "7scenes", "7scenes-flat", "flat", "scannet", "12scenes", "cambridge", "indoor6", "colmap", "images",
+    "video",
+)
+"""Layouts `load_scene` reads (folders, and video files); 'auto' recognises them from the content."""
 SEVEN_SCENES_LAYOUTS = ("7scenes", "7scenes-flat")
 """The layouts that are 7-Scenes data (evaluation data, which a shipped encoder must not train on)."""
 
@@ -45,12 +58,21 @@ LAYOUT_CONTENTS = {
     "7scenes-flat": "7-Scenes frames in one folder: frame-XXXXXX.color.png, .pose.txt, .depth.png",
     "flat": "frame-XXXXXX.color.png with .pose.txt (and .depth.png) files and camera-intrinsics.txt",
     "scannet": "ScanNet frames as SensReader exports them: color/, depth/, pose/, intrinsic/",
+    "12scenes": "a 12-Scenes scene: info.txt, split.txt and data/frame-XXXXXX.color.jpg, .pose.txt, .depth.png",
+    "cambridge": "a Cambridge Landmarks scene: dataset_train.txt, dataset_test.txt, reconstruction.nvm, seqN/",
+    "indoor6": "an Indoor6 scene: images/ (*.color.jpg, .pose.txt, .intrinsics.txt), SCENE_train.txt, SCENE_test.txt",
+    "colmap": "a COLMAP project: images/ and a model (cameras, images .bin or .txt) in sparse/0/, sparse/ or beside",
     "images": "a folder of .jpg/.png images (for reconstruct)",
+    "video": f"a video file ({', '.join(video.VIDEO_SUFFIXES)}; for reconstruct)",
 }
 """What each layout expects to find, for the messages of a folder that matches none."""
 
 
 def _matches(folder: Path, layout: str) -> bool:
+    if layout == "video":
+        return video.is_video_file(folder)
+    if not folder.is_dir():
+        return False
     if layout == "ace":
         return ace_format.is_ace_split(folder)
     if layout == "7scenes":
@@ -59,6 +81,14 @@ def _matches(folder: Path, layout: str) -> bool:
         return seven_scenes.is_flat_folder(folder)
     if layout == "scannet":
         return scannet.is_scannet_export(folder)
+    if layout == "12scenes":
+        return twelve_scenes.is_twelve_scenes_scene(folder)
+    if layout == "cambridge":
+        return cambridge.is_cambridge_scene(folder)
+    if layout == "indoor6":
+        return indoor6.is_indoor6_scene(folder)
+    if layout == "colmap":
+        return colmap_model.is_colmap_project(folder)
     return image_folder.is_image_folder(folder)
 
 
@@ -67,14 +97,20 @@ def _layout_error(folder: Path, problem: str) -> DatasetError:
     return DatasetError(f"{folder}: {problem}. Expected {expected}")
 
 
+DETECTION_ORDER = ("video", "ace", "7scenes", "flat", "scannet", "12scenes", "cambridge", "indoor6", "colmap", "images")
+"""Layouts tried in turn; a COLMAP project before a plain image folder, since its root may hold images too."""
+
+
 def detect_layout(folder: Path) -> str:
-    for layout in ("ace", "7scenes", "flat", "scannet", "images"):
+    for layout in DETECTION_ORDER:
         if not _matches(folder, layout):
             continue
         if layout == "flat" and seven_scenes.looks_like_kinect_depth_intrinsics(folder):
             logger.info("%s: 7-Scenes Kinect depth intrinsics found; using the 7-Scenes RGB model", folder)
             return "7scenes-flat"
         return layout
+    if folder.is_file():
+        raise _layout_error(folder, "a file, but not a video file")
     raise _layout_error(folder, "not a readable scene folder")
 
 
@@ -91,6 +127,26 @@ def _check_consistent(scene: Scene) -> None:
         )
 
 
+def _read(folder: Path, layout: str, split: str) -> Scene:
+    if layout == "ace":
+        return ace_format.read_ace_split(folder)
+    if layout == "7scenes":
+        return seven_scenes.read_original_layout(folder, split)
+    if layout == "scannet":
+        return scannet.read_scannet_export(folder)
+    if layout == "12scenes":
+        return twelve_scenes.read_twelve_scenes_scene(folder, split)
+    if layout == "cambridge":
+        return cambridge.read_cambridge_scene(folder, split)
+    if layout == "indoor6":
+        return indoor6.read_indoor6_scene(folder, split)
+    if layout == "colmap":
+        return colmap_model.read_colmap_project(folder)
+    if layout == "images":
+        return image_folder.read_image_folder(folder)
+    return seven_scenes.read_flat_folder(folder, kinect=layout == "7scenes-flat")
+
+
 def load_scene(
     folder: str | Path,
     split: str = "train",
@@ -98,16 +154,18 @@ def load_scene(
     layout: str = "auto",
     pose_list: str | Path | None = None,
 ) -> Scene:
-    """Read the frames of a scene folder in any supported layout.
+    """Read the frames of a scene folder, or a video file, in any supported layout.
 
-    `split` chooses the 7-Scenes sequences ('train' or 'test'); `frames` selects among the
-    frames in sorted order (see `select_frames`); `pose_list` replaces the selected frames'
-    poses (see `pose_list.apply_pose_list`), as the 7-Scenes pseudo ground truth does. The
-    list is read first, so that a bad line stops before the folder is read.
+    `split` chooses the train or test frames of the layouts that have a split (7-Scenes,
+    12-Scenes, Cambridge Landmarks, Indoor6); `frames` selects among the frames in sorted
+    order (see `select_frames`), and of a video before any frame is decoded; `pose_list`
+    replaces the selected frames' poses (see `pose_list.apply_pose_list`), as the 7-Scenes
+    pseudo ground truth does. The list is read first, so that a bad line stops before the
+    folder is read.
     """
     folder = Path(folder)
-    if not folder.is_dir():
-        raise DatasetError(f"{folder}: no such folder")
+    if not folder.exists():
+        raise DatasetError(f"{folder}: no such folder or file")
     if split not in seven_scenes.SPLITS:
         raise DatasetError(f"split {split!r}: choose one of {', '.join(seven_scenes.SPLITS)}")
     listed = None if pose_list is None else read_pose_list(Path(pose_list))
@@ -117,19 +175,17 @@ def load_scene(
         layout = detect_layout(folder)
     elif not _matches(folder, layout):
         raise _layout_error(folder, f"does not look like --layout {layout} ({LAYOUT_CONTENTS[layout]})")
-    if layout == "ace":
-        scene = ace_format.read_ace_split(folder)
-    elif layout == "7scenes":
-        scene = seven_scenes.read_original_layout(folder, split)
-    elif layout == "scannet":
-        scene = scannet.read_scannet_export(folder)
-    elif layout == "images":
-        scene = image_folder.read_image_folder(folder)
+
+    def selected(count: int) -> list[int]:
+        indices = select_frames(count, frames)
+        if not indices:
+            raise DatasetError(f"{folder}: frame selection {frames!r} leaves no frames of {count}")
+        return indices
+
+    if layout == "video":
+        scene = video.read_video(folder, selected)
     else:
-        scene = seven_scenes.read_flat_folder(folder, kinect=layout == "7scenes-flat")
-    _check_consistent(scene)
-    indices = select_frames(len(scene), frames)
-    if not indices:
-        raise DatasetError(f"{folder}: frame selection {frames!r} leaves no frames of {len(scene)}")
-    scene = scene.subset(indices)
+        scene = _read(folder, layout, split)
+        _check_consistent(scene)
+        scene = scene.subset(selected(len(scene)))
     return scene if listed is None else apply_pose_list(scene, listed, Path(pose_list))
