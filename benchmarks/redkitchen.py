@@ -8,9 +8,13 @@ runs (other priors or encoders) are kept in OUT/results.json and printed with th
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
         [--encoder random:0 | dense-sift | FILE] [--iterations N] [--short-side PX] [--cycle-beta1]
         [--head glace [--global-features MAPPING.npy QUERY.npy]] [--head-width W] [--clusters N] [--seed S]
+        [--gate H [H ...]] [--gate-neighbours K]
 
 --clusters N maps an ensemble of N heads that share the preset's budget: each head gets
 1/N of the iterations and of the buffer, so that rows compare at the same mapping cost.
+--gate H ... localizes the ensemble once per value of `localize --gate-heads` (0: every head
+runs; H: at most H heads, those of the query's K nearest mapping images), a row each, so that
+accuracy, ms per query and heads run per query compare within one run on one map.
 
 AdamW's beta1 stays at 0.9 (ACE's choice, the package default since it measured 83.4 % against
 82.0 %); --cycle-beta1 cycles it against the one-cycle learning rate (PyTorch's default).
@@ -20,6 +24,7 @@ Rows from before the beta1 column were cycled.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
 import platform
@@ -71,6 +76,20 @@ def main() -> None:
         default=1,
         help="an ensemble of this many heads, sharing the preset's budget (iterations and buffer split evenly)",
     )
+    parser.add_argument(
+        "--gate",
+        type=int,
+        nargs="+",
+        default=[LocalizeConfig().gate_heads],
+        metavar="HEADS",
+        help="with --clusters: localize once per value of localize's --gate-heads (0: every head runs)",
+    )
+    parser.add_argument(
+        "--gate-neighbours",
+        type=int,
+        default=LocalizeConfig().gate_neighbours,
+        help="with --clusters: the nearest mapping images that vote for the heads that run",
+    )
     parser.add_argument("--seed", type=int, default=0, help="mapping seed (rows of other seeds are kept apart)")
     parser.add_argument("--head-width", type=int, default=0, help="the head's hidden width (0: the head's own)")
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")
@@ -114,11 +133,14 @@ def main() -> None:
         start = time.perf_counter()
         result = map_scene(mapping_scene, map_path, config)
         map_seconds = time.perf_counter() - start
-        for solver in args.solvers:
+        gates = args.gate if config.clusters > 1 else [None]
+        for solver, gate_heads in itertools.product(args.solvers, gates):
+            gate = {} if gate_heads is None else {"gate_heads": gate_heads, "gate_neighbours": args.gate_neighbours}
             localize_config = LocalizeConfig(
-                global_features=query_features, ransac=replace(RansacConfig(), solver=solver)
+                global_features=query_features, ransac=replace(RansacConfig(), solver=solver), **gate
             )
-            poses = map_path.with_suffix("").with_suffix(f".{solver}.poses.txt")
+            gate_suffix = "" if gate_heads is None else f".gate{gate_heads}-{args.gate_neighbours}"
+            poses = map_path.with_suffix("").with_suffix(f".{solver}{gate_suffix}.poses.txt")
             located = localize_scene(map_path, query_scene, localize_config, poses)
             summary = located.summary
             rows.append(
@@ -140,6 +162,9 @@ def main() -> None:
                     "median_cm": summary.median_translation_m * 100,
                     "median_deg": summary.median_rotation_deg,
                     "reloc_ms": located.ms_per_frame,
+                    "gate_heads": gate_heads,
+                    "gate_neighbours": None if gate_heads in (None, 0) else args.gate_neighbours,
+                    "heads_per_query": sum(len(q.heads) for q in located.queries) / len(located.queries),
                     "encoder": result.encoder,
                     "beta1": beta1,
                 }
@@ -151,7 +176,9 @@ def main() -> None:
         setting = row["iterations"], row.get("buffer_size", 1_000_000), row.get("short_side", SHORT_SIDE)
         architecture = row.get("head", "ace"), row.get("head_width"), row.get("clusters", 1), row.get("global_features")
         run = row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), row.get("seed", 0)
-        return *run, *setting, *architecture
+        # Ensembles localized before the gate ran every head (gate_heads 0).
+        gate = row.get("gate_heads", 0 if row.get("clusters", 1) > 1 else None), row.get("gate_neighbours")
+        return *run, *setting, *architecture, *gate
 
     measured = {key(r) for r in rows}
     rows = [r for r in earlier if key(r) not in measured] + rows
@@ -162,7 +189,7 @@ def main() -> None:
     )
     header = ["head", "prior", "solver", "mapping min", "iterations", "buffer", "short side", "map MB"]
     header += ["5cm/5deg %", "10cm/5deg %", "median cm / deg"]
-    header += ["reloc ms/frame", "encoder", "beta1"]
+    header += ["reloc ms/frame", "heads/query", "encoder", "beta1"]
     print("| " + " | ".join(header) + " |")
     print("|---" * len(header) + "|")
     for r in rows:
@@ -171,11 +198,15 @@ def main() -> None:
         head += f" w{r['head_width']}" if r.get("head_width") else ""
         head += f" seed {r['seed']}" if r.get("seed") else ""
         head += f" ({r['global_features']})" if r.get("global_features") else ""
+        gate_heads = r.get("gate_heads", 0 if clusters > 1 else None)
+        if gate_heads is not None:
+            head += " every head" if gate_heads == 0 else f" gate {gate_heads} of {r['gate_neighbours']} nearest"
         cells = [head, r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
         cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", str(r.get("short_side", SHORT_SIDE))]
         cells += ["-" if "map_mb" not in r else f"{r['map_mb']:.1f}"]
         cells += [f"{r['5cm5deg']:.1f}"]
         cells += [f"{r['10cm5deg']:.1f}", f"{r['median_cm']:.1f} / {r['median_deg']:.2f}", f"{r['reloc_ms']:.0f}"]
+        cells += ["-" if "heads_per_query" not in r else f"{r['heads_per_query']:.2f}"]
         cells += [r["encoder"], r.get("beta1", "cycled")]
         print("| " + " | ".join(cells) + " |")
     write_text_atomically(results_path, json.dumps(rows, indent=2))

@@ -1,4 +1,5 @@
-"""GLACE heads (global descriptor, position decoder) and ensembles of heads, on small real subsets."""
+"""GLACE heads (global descriptor, position decoder) and ensembles of heads with their gate,
+on small real subsets and a small rendered room."""
 
 import math
 
@@ -7,9 +8,12 @@ import pytest
 import torch
 
 from scrpriors.data import load_scene
+from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.global_features.descriptor import FILE, POOLED, GlobalDescriptor
 from scrpriors.global_features.features_file import names_file, read_features_file, write_features_file
-from scrpriors.global_features.pooled import fit_pca
+from scrpriors.global_features.pooled import PcaProjection, fit_pca
+from scrpriors.localize import localizer
+from scrpriors.localize.head_gate import HeadGate, vote
 from scrpriors.localize.localizer import LocalizeConfig, ScenePredictor, head_coordinates, localize_scene, most_inliers
 from scrpriors.localize.ransac import PoseEstimate
 from scrpriors.mapfile import load_map, save_map
@@ -301,6 +305,114 @@ def test_the_ensemble_keeps_the_pose_with_most_inliers():
     poses = [np.eye(4) * (i + 1) for i in range(3)]
     estimates = [PoseEstimate(poses[0], 40), PoseEstimate(poses[1], 95), PoseEstimate(poses[2], 95)]
     assert most_inliers(estimates) is estimates[1], "the most inliers; the first head on a tie"
+
+
+def test_the_gate_runs_the_heads_of_the_querys_nearest_mapping_images():
+    head_f = torch.tensor([0, 0, 1, 1, 2, 2])
+    similarity_f = torch.tensor([0.1, 0.2, 0.9, 0.8, 0.85, 0.0])  # nearest: images 2, 4, 3, 1, 0, 5
+    assert vote(similarity_f, head_f, heads=1, neighbours=1) == [1]
+    assert vote(similarity_f, head_f, heads=2, neighbours=3) == [1, 2], "head 1 has two votes, head 2 one"
+    assert vote(similarity_f, head_f, heads=3, neighbours=3) == [1, 2], "only heads with votes run"
+    assert vote(similarity_f, head_f, heads=1, neighbours=3) == [1]
+    assert vote(torch.tensor([0.1, 0.2, 0.8, 0.7, 0.9, 0.0]), head_f, heads=2, neighbours=2) == [2, 1], (
+        "a tie goes to the head of the nearer image"
+    )
+    assert vote(similarity_f, head_f, heads=3, neighbours=100) == [1, 2, 0], "every image votes, two for each head"
+    # The query's descriptor comes from its encoder features: pooled, projected, normalised.
+    rows_fd = torch.eye(8)[:6]
+    first_eight = PcaProjection(torch.zeros(512), torch.eye(512)[:, :8])
+    gate = HeadGate(GlobalDescriptor(POOLED, 8, first_eight), rows_fd, head_f)
+    features_1chw = torch.zeros(1, 512, 2, 3)
+    features_1chw[0, :8] = (rows_fd[3] + 0.5 * rows_fd[4])[:, None, None]  # nearest image 3, then image 4
+    assert gate.choose(features_1chw, heads=1, neighbours=1) == [1]
+    assert gate.choose(features_1chw, heads=2, neighbours=2) == [1, 2]
+    with pytest.raises(ValueError, match="--gate-neighbours must be at least 1; got 0"):
+        LocalizeConfig(gate_neighbours=0)
+
+
+def test_a_saved_ensemble_map_round_trips_its_gate_with_fp16_descriptors(tmp_path):
+    pooled_fc = torch.randn(40, 512, generator=torch.Generator().manual_seed(0))
+    projection = fit_pca(pooled_fc, dimensions=16)
+    head_f = torch.tensor([0] * 25 + [1] * 15)
+    gate = HeadGate(GlobalDescriptor(POOLED, 16, projection), projection(pooled_fc), head_f)
+    heads = [Head(torch.randn(3), 1), Head(torch.randn(3), 1)]
+    identity = EncoderIdentity("scrpriors", "0" * 64)
+    save_map(tmp_path / "x2.pt", heads, identity, {}, cluster_centres_k3=np.zeros((2, 3)), gate=gate)
+    stored = torch.load(tmp_path / "x2.pt", weights_only=True)
+    assert stored["version"] == 3 and stored["gate"]["rows"].dtype == torch.float16
+    loaded = load_map(tmp_path / "x2.pt").gate
+    torch.testing.assert_close(loaded.rows_fd, gate.rows_fd, rtol=0, atol=1e-3)
+    assert torch.equal(loaded.head_f, head_f)
+    image_30 = pooled_fc[30].view(1, 512, 1, 1).expand(1, 512, 2, 2)  # its nearest mapping image is itself
+    torch.testing.assert_close(loaded.descriptor.from_features(image_30), gate.rows_fd[30:31])
+    assert loaded.choose(image_30, heads=1, neighbours=1) == [1]
+
+
+@pytest.fixture(scope="module")
+def room_ensemble(tmp_path_factory):
+    """A 2-head ensemble of 12 rendered 320x240 images, mapped briefly, and those images."""
+    folder = tmp_path_factory.mktemp("room")
+    rendering = SynthConfig(mapping_frames=12, query_frames=0, points=100, layout="rectangle", gaze="inward")
+    mapping = load_scene(synthesize_scene(7, folder / "scene", rendering).mapping)
+    tiny = {"buffer_size": 4096, "batch_size": 512, "iterations": 40, "short_side": 240}
+    config = config_from_preset("cpu", **tiny, clusters=2)
+    return mapping, trainer.map_scene(mapping, folder / "x2.map.pt", config).map_path
+
+
+def _record_heads_and_ransac(monkeypatch) -> tuple[list[torch.Tensor], list[PoseEstimate]]:
+    """The mean of every head `localize` runs and every RANSAC estimate it makes, in order."""
+    means, estimates = [], []
+    run_head, solve = localizer.head_coordinates, localizer.estimate_pose
+
+    def head_coordinates_recorded(head, *args):
+        means.append(head.mean.view(3).clone())
+        return run_head(head, *args)
+
+    def estimate_pose_recorded(*args):
+        estimates.append(solve(*args))
+        return estimates[-1]
+
+    monkeypatch.setattr(localizer, "head_coordinates", head_coordinates_recorded)
+    monkeypatch.setattr(localizer, "estimate_pose", estimate_pose_recorded)
+    return means, estimates
+
+
+def test_a_gated_ensemble_runs_only_the_heads_of_each_querys_nearest_images(room_ensemble, monkeypatch):
+    mapping, path = room_ensemble
+    scene_map = load_map(path)
+    labels_f = kmeans(mapping.camera_centres_n3(), 2, scene_map.config["seed"])[1]
+    assert scene_map.gate.head_f.tolist() == labels_f.tolist(), "each mapping image is its cluster's head's"
+    assert scene_map.gate.rows_fd.shape == (12, 11)  # the PCA of 12 images keeps 11 directions
+    # Queries: two mapping images of each cluster, whose nearest mapping image is themselves.
+    picked = [int(i) for head in (0, 1) for i in np.flatnonzero(labels_f == head)[:2]]
+    queries, own = mapping.subset(picked), [(int(labels_f[i]),) for i in picked]
+    means, estimates = _record_heads_and_ransac(monkeypatch)
+    gated = localize_scene(path, queries, LocalizeConfig(gate_heads=1, gate_neighbours=1))
+    assert len(means) == len(estimates) == 4, "one head and one RANSAC per query"
+    assert [query.heads for query in gated.queries] == own
+    for mean_3, (head,) in zip(means, own, strict=True):  # the head that ran is the query's cluster's
+        torch.testing.assert_close(mean_3, scene_map.heads[head].mean.view(3))
+    means.clear()
+    estimates.clear()
+    every = localize_scene(path, queries, LocalizeConfig(gate_heads=0))
+    assert len(means) == len(estimates) == 8 and all(query.heads == (0, 1) for query in every.queries)
+    for index, (query, (head,)) in enumerate(zip(gated.queries, own, strict=True)):
+        chosen = estimates[2 * index + head]
+        assert query.inliers == chosen.inliers, "the gated pose is the chosen head's, as every head computes it"
+        np.testing.assert_array_equal(query.cam_to_world, chosen.cam_to_world)
+
+
+def test_an_ensemble_map_from_before_the_gate_runs_every_head(room_ensemble, tmp_path, monkeypatch, caplog):
+    mapping, path = room_ensemble
+    payload = torch.load(path, weights_only=True)
+    del payload["gate"]
+    torch.save(payload | {"version": 2}, tmp_path / "v2.map.pt")
+    assert load_map(tmp_path / "v2.map.pt").gate is None
+    means, estimates = _record_heads_and_ransac(monkeypatch)
+    with caplog.at_level("WARNING"):
+        located = localize_scene(tmp_path / "v2.map.pt", mapping.subset([0, 11]), LocalizeConfig(gate_heads=1))
+    assert len(means) == len(estimates) == 4 and all(query.heads == (0, 1) for query in located.queries)
+    assert "v2.map.pt: this ensemble map has no gate" in caplog.text
 
 
 def test_an_ensemble_localizes_with_its_good_head_beside_a_broken_one(kitchen, tmp_path):

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,7 +25,9 @@ from scrpriors.nets.image_input import SHORT_SIDE, image_features
 from scrpriors.output_paths import check_output_file
 from scrpriors.progress import track
 from scrpriors.runtime import inference_context, resolve_device
-from scrpriors.settings import setting
+from scrpriors.settings import check_settings, setting
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -35,7 +39,19 @@ class LocalizeConfig:
         None, "the queries' features.npy, for a GLACE map trained on global features from a file"
     )
     device: str = setting("auto", "'cpu', 'cuda', or 'auto' (CUDA when present)")
+    gate_heads: int = setting(
+        2,
+        "an ensemble runs only the heads of the query's nearest mapping images by global descriptor, "
+        "at most this many; 0 runs every head",
+        minimum=0,
+    )
+    gate_neighbours: int = setting(
+        5, "how many of the query's nearest mapping images vote for the ensemble's heads that run", minimum=1
+    )
     ransac: RansacConfig = field(default_factory=RansacConfig)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -47,6 +63,8 @@ class QueryResult:
     """nan without ground truth."""
     translation_error_m: float
     seconds: float
+    heads: tuple[int, ...]
+    """The map's heads that ran on this query: all of them, or those an ensemble's gate chose."""
 
 
 @dataclass
@@ -87,21 +105,26 @@ class ScenePredictor:
         intrinsics of the resized image those pixels refer to."""
         return image_features(self.encoder, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side)
 
-    def coordinates(self, features_1chw: torch.Tensor, global_d: torch.Tensor | None = None) -> list[np.ndarray]:
-        """(h * w, 3) world coordinates from each head. `global_d` is the frame's descriptor
-        from a features.npy; a map with the pooled descriptor computes its own."""
+    def chosen_heads(self, features_1chw: torch.Tensor, gate_heads: int, gate_neighbours: int) -> list[int]:
+        """The heads a frame with these encoder features runs: those the ensemble's gate
+        chooses (`LocalizeConfig`'s gate_heads and gate_neighbours), or every head (one head,
+        a map without a gate, or gate_heads 0 or at least the number of heads)."""
+        gate, count = self.scene_map.gate, len(self.scene_map.heads)
+        if gate is None or not 0 < gate_heads < count:
+            return list(range(count))
+        return gate.choose(features_1chw, gate_heads, gate_neighbours)
+
+    def coordinates(
+        self, features_1chw: torch.Tensor, global_d: torch.Tensor | None = None, heads: Sequence[int] | None = None
+    ) -> list[np.ndarray]:
+        """(h * w, 3) world coordinates from each of `heads` (default: every head), in that
+        order. `global_d` is the frame's descriptor from a features.npy; a map with the pooled
+        descriptor computes its own."""
         descriptor = self.scene_map.global_descriptor
         if descriptor is not None and global_d is None:
             global_d = descriptor.from_features(features_1chw)[0]
-        return [head_coordinates(head, features_1chw, global_d) for head in self.scene_map.heads]
-
-    def predict_heads(
-        self, frame: Frame, global_d: torch.Tensor | None = None
-    ) -> tuple[np.ndarray, list[np.ndarray], Intrinsics]:
-        """(N, 2) pixels, (N, 3) world coordinates from each head, and the intrinsics of the
-        resized image the pixels refer to; `global_d` as for `coordinates`."""
-        features, pixels_n2, intrinsics = self.features(frame)
-        return pixels_n2, self.coordinates(features, global_d), intrinsics
+        chosen = range(len(self.scene_map.heads)) if heads is None else heads
+        return [head_coordinates(self.scene_map.heads[index], features_1chw, global_d) for index in chosen]
 
     def predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
         """(N, 2) pixels, (N, 3) world coordinates, and the intrinsics of the resized image
@@ -111,7 +134,8 @@ class ScenePredictor:
                 f"this map is an ensemble of {len(self.scene_map.heads)} heads; only `localize` chooses "
                 "between them, by their RANSAC inliers"
             )
-        pixels_n2, (coords_n3,), intrinsics = self.predict_heads(frame)
+        features, pixels_n2, intrinsics = self.features(frame)
+        (coords_n3,) = self.coordinates(features)
         return pixels_n2, coords_n3, intrinsics
 
 
@@ -164,10 +188,18 @@ def localize_scene(
             f"--global-features {config.global_features}: this map computes its own global descriptors "
             "(or has none); leave the option out"
         )
+    if len(predictor.scene_map.heads) > 1 and predictor.scene_map.gate is None and config.gate_heads:
+        logger.warning(
+            "%s: this ensemble map has no gate (maps before format 3 have none), so every head runs on every "
+            "query; map it again to run only the heads of each query's nearest mapping images",
+            map_path,
+        )
     results = []
     for index, frame in enumerate(track(scene.frames, desc="localize", unit="img")):
         start = time.perf_counter()
-        pixels_n2, coords, intrinsics = predictor.predict_heads(frame, None if global_fd is None else global_fd[index])
+        features, pixels_n2, intrinsics = predictor.features(frame)
+        heads = predictor.chosen_heads(features, config.gate_heads, config.gate_neighbours)
+        coords = predictor.coordinates(features, None if global_fd is None else global_fd[index], heads)
         estimate = most_inliers(
             [estimate_pose(pixels_n2, coords_n3, intrinsics, config.ransac) for coords_n3 in coords]
         )
@@ -175,7 +207,9 @@ def localize_scene(
         errors = (float("nan"), float("nan"))
         if frame.cam_to_world is not None:
             errors = pose_errors(estimate.cam_to_world, frame.cam_to_world)
-        results.append(QueryResult(frame.name, estimate.cam_to_world, estimate.inliers, *errors, seconds))
+        results.append(
+            QueryResult(frame.name, estimate.cam_to_world, estimate.inliers, *errors, seconds, tuple(heads))
+        )
     summary = None
     if scene.has_poses:
         summary = summarise(

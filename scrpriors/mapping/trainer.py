@@ -18,6 +18,7 @@ from scrpriors.data.scene import DatasetError, Scene
 from scrpriors.global_features.descriptor import FILE, POOLED, GlobalDescriptor
 from scrpriors.global_features.features_file import read_features_file
 from scrpriors.global_features.pooled import fit_pca, pool
+from scrpriors.localize.head_gate import HeadGate
 from scrpriors.mapfile import save_map
 from scrpriors.mapping.batch import ScrBatch, make_batch
 from scrpriors.mapping.buffer import TrainingBuffer, build_buffer
@@ -42,7 +43,8 @@ logger = logging.getLogger(__name__)
 
 BUFFER, STATE, HEAD, DESCRIPTORS = "buffer.pt", "state.pt", "head.pt", "descriptors.pt"
 """The work folder's files: the training buffer, written once, the training state, an
-ensemble's finished heads, and a GLACE map's global descriptors."""
+ensemble's finished heads, and the mapping images' pooled global descriptors (for a GLACE
+head or an ensemble's gate)."""
 
 
 @dataclass(frozen=True)
@@ -297,6 +299,23 @@ def _pooled_descriptors(
     return descriptor, rows_fd
 
 
+def _gate(
+    work: WorkFolder,
+    scene: Scene,
+    config: MappingConfig,
+    encoder: nn.Module,
+    device: torch.device,
+    groups: list[np.ndarray],
+) -> HeadGate:
+    """An ensemble's gate: each mapping frame's pooled descriptor (a GLACE map's own, when it
+    pools) and the head of its cluster `groups`."""
+    descriptor, rows_fd = _pooled_descriptors(work, scene, config, encoder, device)
+    head_f = torch.empty(len(scene), dtype=torch.long)
+    for head, frames in enumerate(groups):
+        head_f[torch.from_numpy(frames)] = head
+    return HeadGate(descriptor, rows_fd, head_f)
+
+
 def _new_head(scene: Scene, config: MappingConfig, global_dimensions: int) -> Head:
     centres = scene.camera_centres_n3()
     if config.head == "ace":
@@ -414,6 +433,7 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
     work = WorkFolder(map_path, _fingerprint(scene, config, encoder_identity))
     if config.head == "glace" and descriptor is None:
         descriptor, descriptors_fd = _pooled_descriptors(work, scene, config, encoder, device)
+    gate = None if len(groups) == 1 else _gate(work, scene, config, encoder, device, groups)
     runs = []
     for index, frames in enumerate(groups):
         rows = None if descriptors_fd is None else descriptors_fd[torch.from_numpy(frames)]
@@ -423,7 +443,7 @@ def map_scene(scene: Scene, map_path: Path, config: MappingConfig) -> MappingRes
                         depth_network)
         )
     heads = [run.head for run in runs]
-    save_map(map_path, heads, encoder_identity, asdict(config), config.short_side, descriptor, cluster_centres)
+    save_map(map_path, heads, encoder_identity, asdict(config), config.short_side, descriptor, cluster_centres, gate)
     work.remove()
     training_seconds = sum(run.training_seconds for run in runs)
     logger.info("map written to %s (%d heads, %.0f s training)", map_path, len(heads), training_seconds)
