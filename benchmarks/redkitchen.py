@@ -65,6 +65,24 @@ def add_mapping_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--short-side", type=int, default=None, help="override the image short side (ACE: 480)")
 
 
+def add_gate_options(parser: argparse.ArgumentParser) -> None:
+    """How an ensemble map is localized: once per --gate value, each vote by --gate-neighbours."""
+    parser.add_argument(
+        "--gate",
+        type=int,
+        nargs="+",
+        default=[LocalizeConfig().gate_heads],
+        metavar="HEADS",
+        help="ensembles: localize once per value of localize's --gate-heads (0: every head runs)",
+    )
+    parser.add_argument(
+        "--gate-neighbours",
+        type=int,
+        default=LocalizeConfig().gate_neighbours,
+        help="ensembles: the nearest mapping images that vote for the heads that run",
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_mapping_options(parser)
@@ -76,20 +94,7 @@ def main() -> None:
         default=1,
         help="an ensemble of this many heads, sharing the preset's budget (iterations and buffer split evenly)",
     )
-    parser.add_argument(
-        "--gate",
-        type=int,
-        nargs="+",
-        default=[LocalizeConfig().gate_heads],
-        metavar="HEADS",
-        help="with --clusters: localize once per value of localize's --gate-heads (0: every head runs)",
-    )
-    parser.add_argument(
-        "--gate-neighbours",
-        type=int,
-        default=LocalizeConfig().gate_neighbours,
-        help="with --clusters: the nearest mapping images that vote for the heads that run",
-    )
+    add_gate_options(parser)
     parser.add_argument("--seed", type=int, default=0, help="mapping seed (rows of other seeds are kept apart)")
     parser.add_argument("--head-width", type=int, default=0, help="the head's hidden width (0: the head's own)")
     parser.add_argument("--encoder", default=None, help="encoder weights (default: the package default)")

@@ -23,11 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from redkitchen import add_gate_options
 
 from scrpriors.data import load_scene
 from scrpriors.eval.metrics import summarise
 from scrpriors.geometry import pose_errors
-from scrpriors.localize.localizer import LocalizeConfig, ScenePredictor, most_inliers
+from scrpriors.localize.localizer import ScenePredictor, most_inliers
 from scrpriors.localize.ransac import RansacConfig, estimate_pose
 
 STAGES = ("encoder", "heads", "ransac")
@@ -38,20 +39,7 @@ def main() -> None:
     parser.add_argument("maps", type=Path, nargs="+")
     parser.add_argument("--query", type=Path, default=Path("runs/redkitchen-b100/query"))
     parser.add_argument("--frames", default="all", help="which queries, e.g. 'every:5'")
-    parser.add_argument(
-        "--gate",
-        type=int,
-        nargs="+",
-        default=[LocalizeConfig().gate_heads],
-        metavar="HEADS",
-        help="localize each ensemble map once per value of localize's --gate-heads (0: every head runs)",
-    )
-    parser.add_argument(
-        "--gate-neighbours",
-        type=int,
-        default=LocalizeConfig().gate_neighbours,
-        help="the nearest mapping images that vote for the ensemble heads that run",
-    )
+    add_gate_options(parser)
     args = parser.parse_args()
     scene = load_scene(args.query, frames=args.frames)
     predictors = {path: ScenePredictor(path) for path in args.maps}

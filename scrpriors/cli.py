@@ -12,6 +12,7 @@ from dataclasses import replace
 from importlib.metadata import version
 from pathlib import Path
 
+from scrpriors.benchmark.command import add_benchmark
 from scrpriors.cli_config import add_config_options, config_overrides
 from scrpriors.data.loader import LAYOUTS, load_scene
 from scrpriors.data.scene import Scene
@@ -123,6 +124,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_train_diffusion_prior(commands)
     _add_sample_prior(commands)
     _add_evaluate_depth(commands)
+    add_benchmark(commands)
     return parser
 
 
