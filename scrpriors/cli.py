@@ -36,7 +36,8 @@ from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE
 SCENE_HELP = (
     "a scene folder: an ACE split (rgb/, poses/, calibration/[, depth/]), a 7-Scenes scene "
     "(TrainSplit.txt, seq-XX/), frame-XXXXXX.color/.depth/.pose files with camera-intrinsics.txt, a 12-Scenes, "
-    "Cambridge Landmarks or Indoor6 scene as downloaded, or a COLMAP project (images/ + sparse/)"
+    "Cambridge Landmarks or Indoor6 scene as downloaded, or a COLMAP project (images/ and a model in sparse/0/, "
+    "sparse/ or beside it)"
 )
 
 
@@ -438,8 +439,7 @@ def _run_reconstruct(args: argparse.Namespace) -> None:
         print("no image registered, not even the seed: poses_final.txt lists every image with its best pose and "
               "inlier count. Try the camera's --focal, another --seed or more overlapping images")
     elif result.registered == 1:
-        print("nothing registered beyond the seed: poses_final.txt lists every image with its best pose and inlier "
-              "count")
+        print("only one image registered: poses_final.txt lists every image with its best pose and inlier count")
 
 
 def _run_evaluate_poses(args: argparse.Namespace) -> None:

@@ -288,6 +288,16 @@ def test_ray_options_are_refused_with_the_local_backend(tmp_path, room):
         _benchmark(spec, "--out", tmp_path / "out", "--address", "127.0.0.1:6379")
 
 
+def test_cuda_without_a_gpu_is_refused_before_anything_is_written(tmp_path, room, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    spec = _spec(tmp_path, room, 'methods = ["ace"]\ndevice = "cuda"')
+    with pytest.raises(ValueError, match='device = "cuda" in the spec, but this machine has no CUDA device'):
+        _benchmark(spec, "--out", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_ray_address_that_does_not_answer_is_refused_before_anything_is_written(tmp_path, room):
     pytest.importorskip("ray")
     spec = _spec(tmp_path, room, 'methods = ["ace"]')

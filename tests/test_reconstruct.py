@@ -200,7 +200,7 @@ def test_nothing_registered_still_writes_every_pose(room, tmp_path, capsys):
     entries = read_poses_file(out / "poses_final.txt")
     # Every image keeps its pose and real inlier count, though none reaches the threshold.
     assert len(entries) == 4 and all(0 < e.confidence < 1_000_000 for e in entries)
-    assert "No image registered, not even the seed" in (out / "summary.md").read_text()
+    assert "No image registered" in (out / "summary.md").read_text()
 
 
 def test_colmap_start_registers_a_textured_room_at_metric_scale(room, tmp_path):

@@ -12,6 +12,8 @@ import socket
 from pathlib import Path
 from typing import Any, Protocol
 
+import torch
+
 from scrpriors.benchmark.config import DEFAULT_CPUS_PER_RUN
 from scrpriors.benchmark.execute import execute_run, run_folder
 from scrpriors.benchmark.runs import Run
@@ -139,6 +141,12 @@ class RayBackend:
 
 
 def make_backend(name: str, address: str | None, cpus_per_run: float | None, runs: list[Run]) -> Backend:
+    """The backend for `runs`, checked against them (a cluster is reached only when runs remain)."""
     if name == "local":
+        if any(run.device == "cuda" for run in runs) and not torch.cuda.is_available():
+            raise ValueError("device = \"cuda\" in the spec, but this machine has no CUDA device; set device = "
+                             "\"auto\" or \"cpu\", or run where a GPU is")
         return LocalBackend()
+    if not runs:
+        return LocalBackend()  # nothing left to run: the table needs no cluster
     return RayBackend(address, DEFAULT_CPUS_PER_RUN if cpus_per_run is None else cpus_per_run, runs)

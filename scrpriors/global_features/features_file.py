@@ -32,13 +32,17 @@ def write_features_file(path: Path, features_fd: np.ndarray, frame_names: Sequen
     """Write (frames, D) descriptors to `path` and each row's frame name beside it."""
     if len(features_fd) != len(frame_names):
         raise ValueError(f"{path}: {len(features_fd)} rows of global features for {len(frame_names)} frame names")
-    write_text_atomically(names_file(path), "".join(f"{name}\n" for name in frame_names))
 
     def save(tmp: Path) -> None:
         with tmp.open("wb") as file:  # np.save would add .npy to the temporary file's name
             np.save(file, np.asarray(features_fd, np.float32))
 
-    return write_atomically(Path(path), save)
+    # Names last, an old names file gone first: a write cut short leaves rows without names
+    # (read with a warning), never names that describe other rows.
+    names_file(path).unlink(missing_ok=True)
+    write_atomically(Path(path), save)
+    write_text_atomically(names_file(path), "".join(f"{name}\n" for name in frame_names))
+    return Path(path)
 
 
 def _check_row_order(path: Path, frame_names: Sequence[str]) -> None:

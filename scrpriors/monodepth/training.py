@@ -143,13 +143,15 @@ class _Run:
         torch.manual_seed(config.seed)
         self.decoder = DepthDecoder(config.decoder_width).to(device)
         self.optimizer = torch.optim.AdamW(self.decoder.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        self.scaler = loss_scaler(device)
         self.step = 0
         self.seconds = 0.0
         self.history: list[dict] = []
         self.sessions: list[dict] = []
 
     def state(self, config: DepthTrainConfig) -> dict:
-        return {"decoder": self.decoder.state_dict(), "optimizer": self.optimizer.state_dict(), "step": self.step,
+        return {"decoder": self.decoder.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "scaler": self.scaler.state_dict(), "step": self.step,
                 "seconds": self.seconds, "history": self.history, "sessions": self.sessions,
                 "data": {name: plain_setting(getattr(config, name)) for name in DATA_SETTINGS}, **torch_rng_state()}
 
@@ -162,6 +164,8 @@ class _Run:
             )
         self.decoder.load_state_dict(state["decoder"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.scaler.is_enabled() and state.get("scaler"):
+            self.scaler.load_state_dict(state["scaler"])
         self.step, self.seconds = state["step"], state["seconds"]
         self.history, self.sessions = state["history"], state["sessions"]
         restore_torch_rng(state)
@@ -250,7 +254,6 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
 
     bar = progress(config.steps, "depth network", "step", initial=run.step, leave=True)
     run.decoder.train()
-    scaler = loss_scaler(device)
     while run.step < config.steps:
         factor = warmup_then_linear_decay(run.step, config.warmup_steps, config.steps)
         for group in run.optimizer.param_groups:
@@ -261,9 +264,9 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
         loss = depth_loss(output.float(), focal, truth)
         check_finite(loss.item(), run.step, "depth-network training", "a lower --lr or another --seed")
         run.optimizer.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        scaler.step(run.optimizer)
-        scaler.update()
+        run.scaler.scale(loss).backward()
+        run.scaler.step(run.optimizer)
+        run.scaler.update()
         run.step += 1
         bar.update()
         if run.step % 50 == 0:

@@ -114,6 +114,8 @@ def train_diffusion_prior(
         saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
         model.load_state_dict(saved["model"])
         optimizer.load_state_dict(saved["optimizer"])
+        if scaler.is_enabled() and saved.get("scaler"):
+            scaler.load_state_dict(saved["scaler"])
         rng.bit_generator.state = saved["numpy_rng"]
         restore_torch_rng(saved)
         state = saved["state"]
@@ -126,6 +128,7 @@ def train_diffusion_prior(
             "width": config.width,
             "model": model.state_dict(),
             "optimizer": optimizer.state_dict(),
+            "scaler": scaler.state_dict(),
             "numpy_rng": rng.bit_generator.state,
             **torch_rng_state(),
             "state": state,

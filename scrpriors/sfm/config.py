@@ -104,8 +104,8 @@ class ReconstructConfig:
     def __post_init__(self) -> None:
         check_settings(self)
         check_order(self, "min_lr", "max_lr")
-        # The seed without measured depth, and COLMAP's metric scale, read these too.
-        network = self.seed_without_depth == "network" or self.init == "colmap"
+        # The seed without measured depth reads these too, and COLMAP's metric scale the one it uses.
+        network = self.seed_without_depth == "network"
         plane = self.seed_without_depth == "laplace" or self.init == "colmap"
         also_read = ("depth_network",) * network + ("laplace_mu",) * plane
         check_prior_settings(self, also_read=also_read)

@@ -55,8 +55,7 @@ def _summary(
         "",
     ]
     if registered_n.sum() <= 1:
-        what = ("No image registered, not even the seed" if registered_n.sum() == 0
-                else "Nothing registered beyond the seed image")
+        what = "No image registered" if registered_n.sum() == 0 else "Only one image registered"
         lines += [f"**{what}**: the poses file lists every image with its best pose and inlier count.", ""]
     # The rounds count their own selection, which can differ from the registered images above.
     selected = f"above {selection_confidence} inliers"

@@ -130,10 +130,9 @@ def _check(inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior 
 
 def _depth_network(inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior | None,
                    device: torch.device) -> DepthNetwork | None:
-    """The depth network, where the seed (or COLMAP's metric scale) or the prior uses it: the
-    seed when no image has measured or seeding depth."""
+    """The depth network, where the seed (or, with it, COLMAP's metric scale) or the prior uses
+    it: the seed when no image has measured or seeding depth."""
     seeds_from_network = config.seed_without_depth == "network" and not inputs.has_seeding_depth
-    # COLMAP's start uses the network for its metric scale where the seed would have.
     if seeds_from_network or (prior is not None and prior.needs_network_depth):
         return load_depth_network(config.depth_network, device)
     return None
@@ -201,7 +200,8 @@ def _seed_state(run: _Reconstruction, start: float) -> _State:
         seed = search_focal(seed, run.inputs, run.cache, run.encoder, config, run.ransac, run.device)
     logger.info("seed image %s registers %.1f %% of the scoring images at focal %.1f px",
                 run.inputs.frames[seed.image].name, 100 * seed.rate, run.focal_px(seed.focal_factor))
-    if len(seed.scoring_images) == len(run.inputs):
+    # The search scores each focal length at its own inlier threshold; the rounds count at one.
+    if len(seed.scoring_images) == len(run.inputs) and seed.focal_factor == 1.0:
         registration = seed.registration
     else:
         registration = run.register_all(seed.head, seed.focal_factor, "register")
@@ -303,7 +303,8 @@ def reconstruct(
         work.save(STATE, state.to_payload())
     else:
         state = _State.from_payload(saved)
-        logger.info("resuming after round %d (%d images registered)", state.round, state.history[-1].registered)
+        logger.info("resuming after round %d (%d images above %d inliers)", state.round,
+                    state.history[-1].registered, config.registration_confidence)
     while not state.finished:
         state = _mapping_round(run, state)
         work.save(STATE, state.to_payload())
@@ -311,9 +312,9 @@ def reconstruct(
     if run.registered(state):
         head, focal_factor, registration, iterations = _final_refit(run, state)
     else:
-        logger.warning("not even the seed image has more than %d inliers (0 of %d images registered); writing its "
-                       "map and every image's estimated pose. Try the camera's --focal, another --seed or more "
-                       "overlapping images", config.registration_confidence, len(inputs))
+        logger.warning("not even the seed image has more than %d inliers (--registration-confidence): nothing to "
+                       "map in a round; writing the seed's map and every image's estimated pose. Try the camera's "
+                       "--focal, another --seed or more overlapping images", config.registration_confidence)
         head = Head(torch.zeros(3)).to(device)
         head.load_state_dict(state.head)
         focal_factor, iterations = state.focal_factor, 0
