@@ -200,8 +200,7 @@ def _seed_state(run: _Reconstruction, start: float) -> _State:
         seed = search_focal(seed, run.inputs, run.cache, run.encoder, config, run.ransac, run.device)
     logger.info("seed image %s registers %.1f %% of the scoring images at focal %.1f px",
                 run.inputs.frames[seed.image].name, 100 * seed.rate, run.focal_px(seed.focal_factor))
-    # The search scores each focal length at its own inlier threshold; the rounds count at one.
-    if len(seed.scoring_images) == len(run.inputs) and seed.focal_factor == 1.0:
+    if len(seed.scoring_images) == len(run.inputs):
         registration = seed.registration
     else:
         registration = run.register_all(seed.head, seed.focal_factor, "register")

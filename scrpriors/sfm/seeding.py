@@ -11,7 +11,7 @@ prior's location along its ray ('laplace'), or to ACE's initialisation point 10 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -128,13 +128,12 @@ def _scored_seed(image: int, scoring: list[int], focal_factor: float, training_s
                  ransac, device: torch.device) -> Seed:
     """`image` mapped alone at `focal_factor` x the initial focal, and the scoring images registered at it.
 
-    The inlier threshold scales with the focal length, so that every candidate counts inliers
-    within the same angle: at a fixed pixel threshold a shorter focal length would gather more
-    inliers from the same errors, and the search would drift towards it."""
+    Inliers are counted at the same pixel threshold for every candidate. Scaling it with the
+    focal length (the same angle) was tried and ranked longer focal lengths ever higher past
+    the truth (docs/results.md, "What the focal search can tell")."""
     head = map_seed(image, inputs, cache, config, device, training_seed, focal_factor)
-    same_angle = replace(ransac, threshold_px=ransac.threshold_px * focal_factor)
-    registration = register_images(encoder, head, [inputs.frames[i] for i in scoring], focal_factor, same_angle,
-                                   device, desc=f"score {inputs.frames[image].name} at focal x{focal_factor:g}")
+    registration = register_images(encoder, head, [inputs.frames[i] for i in scoring], focal_factor, ransac, device,
+                                   desc=f"score {inputs.frames[image].name} at focal x{focal_factor:g}")
     rate = float(np.mean(registration.inliers_n > config.registration_confidence))
     return Seed(image, head, registration, scoring, rate, focal_factor)
 
