@@ -182,3 +182,20 @@ def test_evaluate_poses_prints_and_writes_the_figures_of_known_errors(tmp_path, 
     assert table["registered"] == "38/40 (95.0 %)" and table["ATE cm"] == f"{100 * ate:.1f}" == "5.1"
     assert table["median cm / deg"] == "3.0 / 2.00"
     assert (table["5cm/5deg"], table["10cm/10deg"], table["focal error %"]) == ("50.0", "80.0", "4.8")
+
+
+def test_a_scannet_export_scores_every_nth_frame_against_its_own_poses(scannet_export, tmp_path):
+    """ScanNet as the paper evaluates reconstructions: the export's (BundleFusion) poses are the
+    ground truth, every Nth frame of those it tracked."""
+    root = scannet_export(frames=9)
+    truth = load_scene(root, frames="every:2")
+    assert [f.name for f in truth.frames] == ["0.jpg", "3.jpg", "5.jpg", "7.jpg"], "frame 2 is untracked (inf)"
+    rng = np.random.default_rng(2)
+    estimate = _similar([f.cam_to_world for f in truth.frames], 2.0, _rotation(rng, 30), np.ones(3), rng)
+    entries = [PoseEntry(f.name, pose, 300.0, 5000) for f, pose in zip(truth.frames, estimate, strict=True)]
+    poses = write_poses_file(tmp_path / "poses_final.txt", entries)
+    report = tmp_path / "evaluation.json"
+    assert main(["evaluate-poses", str(poses), str(root), "--frames", "every:2", "--json", str(report)]) == 0
+    figures = json.loads(report.read_text())
+    assert (figures["images"], figures["registered"]) == (4, 4)
+    assert figures["ate_rmse_m"] < 1e-5 and figures["scale"] == pytest.approx(2.0, rel=1e-5)
