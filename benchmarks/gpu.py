@@ -47,7 +47,7 @@ from scrpriors.mapping.trainer import map_scene
 from scrpriors.sfm.config import config_from_preset as reconstruct_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.outputs import POSES_FILE
-from scrpriors.sfm.poses_file import read_poses_file
+from scrpriors.sfm.poses_file import is_registered, read_poses_file
 from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
@@ -133,9 +133,13 @@ def main() -> None:
             shutil.rmtree(folder, ignore_errors=True)
         config = reconstruct_preset(args.reconstruct_preset, device=device.type)
         reconstruct(prepare_input(every_5th), out, config)
-        evaluation = evaluate_poses(read_poses_file(out / POSES_FILE), every_5th)
-        return (f"{len(every_5th)} images, preset {args.reconstruct_preset}",
-                f"{evaluation.registration_percent:.1f} % registered, ATE {100 * evaluation.ate_rmse_m:.1f} cm")
+        entries = read_poses_file(out / POSES_FILE)
+        what = f"{len(every_5th)} images, preset {args.reconstruct_preset}"
+        registered = int(sum(is_registered(entry.confidence) for entry in entries))
+        if registered < 3:
+            return what, f"{registered} registered: too few to align to the ground truth"
+        evaluation = evaluate_poses(entries, every_5th)
+        return what, f"{evaluation.registration_percent:.1f} % registered, ATE {100 * evaluation.ate_rmse_m:.1f} cm"
 
     stage("map (paper preset)", rows, map_b100, f"{ACE_MAPPING_MINUTES:.0f} min on a V100")
     stage("localize", rows, localize_queries, f"{ACE_5CM5DEG} % (SfM pseudo ground truth)")

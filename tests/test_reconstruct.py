@@ -239,10 +239,11 @@ def test_the_seed_is_the_candidate_that_registers_most(room, monkeypatch):
     from scrpriors.sfm import seeding
     from scrpriors.sfm.features import build_feature_cache
 
-    inputs = prepare_input(load_scene(room, frames="range:0:12"))
-    settings = config_from_preset("cpu", seed_candidates=3, seed_iterations=300, warmup_iterations=50,
+    # The rendered depth seeds (exact structure), so that the candidates register images at a test's budget.
+    inputs = prepare_input(load_scene(room, frames="range:0:12"), seed_depth_folder=room / "depth")
+    settings = config_from_preset("cpu", seed_candidates=3, seed_iterations=600, warmup_iterations=50,
                                   cooldown_iterations=100, batch_size=1024, augmented_passes=1,
-                                  registration_confidence=50)
+                                  registration_confidence=30)
     device = torch.device("cpu")
     encoder = for_inference(load_encoder("scrpriors")[0], device)
     cache = build_feature_cache(inputs, encoder, MappingConfig(), 1, 1024, device, 0)
