@@ -57,9 +57,10 @@ def autocast_dtype(device: torch.device) -> torch.dtype:
     return cpu_compute_dtype() if device.type == "cpu" else torch.float16
 
 
-def autocast(device: torch.device) -> contextlib.AbstractContextManager:
-    """Autocast to the device's compute type (fp32 master weights); none where that is fp32."""
-    dtype = autocast_dtype(device)
+def autocast(device: torch.device, dtype: torch.dtype | None = None) -> contextlib.AbstractContextManager:
+    """Autocast to `dtype`, by default the device's compute type (fp32 master weights); none
+    where that is fp32."""
+    dtype = autocast_dtype(device) if dtype is None else dtype
     if dtype == torch.float32:
         return contextlib.nullcontext()
     return torch.autocast(device_type=device.type, dtype=dtype)

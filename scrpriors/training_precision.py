@@ -16,7 +16,7 @@ import contextlib
 
 import torch
 
-from scrpriors.runtime import autocast_dtype
+from scrpriors.runtime import autocast, autocast_dtype
 
 
 def training_dtype(device: torch.device) -> torch.dtype:
@@ -28,10 +28,7 @@ def training_dtype(device: torch.device) -> torch.dtype:
 
 def training_autocast(device: torch.device) -> contextlib.AbstractContextManager:
     """Autocast to `training_dtype` (fp32 master weights); none where that is fp32."""
-    dtype = training_dtype(device)
-    if dtype == torch.float32:
-        return contextlib.nullcontext()
-    return torch.autocast(device_type=device.type, dtype=dtype)
+    return autocast(device, training_dtype(device))
 
 
 def loss_scaler(device: torch.device) -> torch.amp.GradScaler:
