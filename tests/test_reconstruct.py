@@ -224,9 +224,35 @@ def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):
             "--registration-confidence", "50", *TINY_OPTIONS]
     assert main(args) == 0
     entries = read_poses_file(out / "poses_final.txt")
-    assert len(entries) == 12 and all(e.confidence > 0 for e in entries)
     rounds = json.loads((out / "reconstruction.json").read_text())["rounds"]
     assert rounds[0]["iterations"] == 0 and rounds[0]["registered"] >= 6, "round 0 is COLMAP's registration"
+    # COLMAP's images are scored at their held poses and may count 0 against a 20-iteration head.
+    assert len(entries) == 12 and sum(e.confidence > 0 for e in entries) >= 12 - rounds[0]["registered"]
+
+
+def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
+    """COLMAP's bundle-adjusted poses are more accurate than PnP on a head fitted to them: the
+    images it registered keep their poses and the focal through the rounds and into the outputs."""
+    from scrpriors.sfm.colmap_start import ColmapStart
+
+    scene = load_scene(room, frames="range:0:12")
+    truth_n44 = np.stack([f.cam_to_world for f in scene.frames])
+    held = np.arange(12) < 6
+    world_to_cam_n44 = np.tile(np.eye(4), (12, 1, 1))
+    world_to_cam_n44[held] = np.linalg.inv(truth_n44[held])
+    focal = scene.frames[0].intrinsics.fx
+    monkeypatch.setattr(reconstruct_module, "colmap_start",
+                        lambda *args: ColmapStart(world_to_cam_n44, held, focal))
+    out = tmp_path / "out"
+    args = ["reconstruct", str(room), str(out), "--frames", "range:0:12", "--init", "colmap", "--refine-focal",
+            "--registration-confidence", "50", *TINY_OPTIONS, "--round-iterations", "300", "--final-iterations", "300"]
+    assert main(args) == 0
+    entries = read_poses_file(out / "poses_final.txt")
+    written_n44 = np.stack([e.cam_to_world for e in entries])
+    np.testing.assert_allclose(written_n44[held], truth_n44[held], atol=1e-5)
+    assert all(abs(e.focal - focal) < 1e-3 for e in entries), "no refinement away from COLMAP's focal"
+    assert all(e.confidence > 0 for e in entries[:6]), "a held pose is scored against the map"
+    assert not np.allclose(written_n44[~held], np.eye(4)), "the other images are registered by RANSAC"
 
 
 @pytest.mark.slow  # three seed mappings, each scored on twelve images

@@ -1,6 +1,9 @@
 """Starting a reconstruction from COLMAP (`reconstruct --init colmap`): pycolmap's SIFT
 structure-from-motion registers what it can, and its poses and focal length take the place
-of ACE0's seed; the mapping rounds then add the images COLMAP left out.
+of ACE0's seed; the mapping rounds then add the images COLMAP left out. COLMAP's poses and
+focal are held (not refined, not re-registered): PnP against a head fitted to them is less
+accurate than the bundle adjustment that made them (docs/results.md, "Texture-poor rooms from
+COLMAP's start").
 
 COLMAP's scale is arbitrary while the priors and ACE's depth limits are in metres, so the
 model is scaled to metric: the median depth of its points in the cameras that see them is

@@ -60,7 +60,7 @@ class ReconstructConfig:
     init: str = setting(
         "seed",
         "how the reconstruction starts: 'seed' (ACE0's: one image mapped alone) or 'colmap' (pycolmap's SIFT SfM "
-        "registers what it can; the rounds add the images it left out)",
+        "registers what it can and its poses and focal are kept; the rounds add the images it left out)",
         choices=INITS,
     )
     seed_candidates: int = setting(5, "candidate seed images, each mapped alone and scored", minimum=1)

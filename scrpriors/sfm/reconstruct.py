@@ -4,7 +4,9 @@ Seed (one image mapped alone, the best of a few candidates; or COLMAP's registra
 --init colmap) -> rounds of mapping the registered images with their current poses
 (warm-started head, pose and focal refinement) and re-registering every image -> when
 registration stops growing, a fresh head refitted on all registered images -> a last
-registration gives the poses written out.
+registration gives the poses written out. With --init colmap the images COLMAP registered
+keep its bundle-adjusted poses and focal length throughout; the rest are registered by
+RANSAC-PnP against heads fitted to them.
 """
 
 from __future__ import annotations
@@ -70,6 +72,11 @@ class _State:
     seconds: float
     finished: bool
     """The rounds are over: what remains is the final refit."""
+    held_n: np.ndarray
+    """(N,) bool: images whose pose is COLMAP's (--init colmap), kept through every stage."""
+
+    def held_poses(self) -> dict[int, np.ndarray]:
+        return {int(i): self.world_to_cam_n44[i] for i in np.flatnonzero(self.held_n)}
 
     def to_payload(self) -> dict:
         return {
@@ -81,6 +88,7 @@ class _State:
             "history": [asdict(r) for r in self.history],
             "seconds": self.seconds,
             "finished": self.finished,
+            "held_n": torch.from_numpy(self.held_n),
         }
 
     @classmethod
@@ -94,6 +102,7 @@ class _State:
             [RoundRecord(**r) for r in payload["history"]],
             payload["seconds"],
             payload["finished"],
+            payload["held_n"].numpy(),
         )
 
 
@@ -150,10 +159,12 @@ class _Reconstruction:
         first = min(iterations, RansacConfig().min_iterations)  # --registration-iterations may be below it
         self.ransac = RansacConfig(max_iterations=iterations, min_iterations=first, seed=config.seed)
 
-    def register_all(self, head: Head, focal_factor: float, desc: str, points: bool = False) -> Registration:
+    def register_all(self, head: Head, focal_factor: float, desc: str, points: bool = False,
+                     held: dict[int, np.ndarray] | None = None) -> Registration:
+        """Every image's pose against `head`; those in `held` keep theirs, scored against it."""
         within = self.config.point_cloud_error_px if points else None
         return register_images(self.encoder, head, list(self.inputs.frames), focal_factor, self.ransac,
-                               self.device, desc, within)
+                               self.device, desc, within, held)
 
     def _depth(self, images: list[int]) -> torch.Tensor | None:
         if self.cache.depth_n2 is None or not self.inputs.has_depth:
@@ -178,16 +189,20 @@ class _Reconstruction:
             network_depth_m2=self._network_depth(images),
             tau=tau,
             refine_poses=self.config.refine_poses,
-            refine_focal=self.refine_focal,
+            # COLMAP's bundle adjustment refined the focal length with the poses it holds.
+            refine_focal=self.refine_focal and not state.held_n.any(),
             pose_wait=pose_wait,
             batch_size=self.config.batch_size,
             refinement_lr=self.config.refinement_lr,
             seed=seed,
             desc=desc,
+            held_m=state.held_n[images],
         )
 
     def registered(self, state: _State) -> list[int]:
-        return [int(i) for i in np.flatnonzero(state.inliers_n > self.config.registration_confidence)]
+        """The images a round maps: above --registration-confidence, and every held one."""
+        chosen = (state.inliers_n > self.config.registration_confidence) | state.held_n
+        return [int(i) for i in np.flatnonzero(chosen)]
 
     def focal_px(self, focal_factor: float) -> float:
         return self.inputs.frames[0].intrinsics.fx * focal_factor
@@ -212,7 +227,8 @@ def _seed_state(run: _Reconstruction, start: float) -> _State:
     seconds = time.perf_counter() - start
     record = RoundRecord(0, 1, int(registered.sum()), run.focal_px(seed.focal_factor), config.seed_iterations,
                          seconds)
-    return _State(0, seed.head.state_dict(), world_to_cam, inliers, seed.focal_factor, [record], seconds, False)
+    return _State(0, seed.head.state_dict(), world_to_cam, inliers, seed.focal_factor, [record], seconds, False,
+                  np.zeros(len(run.inputs), bool))
 
 
 def _colmap_state(run: _Reconstruction, folder: Path, depth_network: DepthNetwork | None,
@@ -227,11 +243,12 @@ def _colmap_state(run: _Reconstruction, folder: Path, depth_network: DepthNetwor
         return None
     centres = np.stack([np.linalg.inv(colmap.world_to_cam_n44[i])[:3, 3] for i in np.flatnonzero(registered)])
     head = Head(torch.from_numpy(centres.mean(0)).float())
-    inliers = np.where(registered, config.registration_confidence + 1, 0).astype(np.int64)
     seconds = time.perf_counter() - start
     record = RoundRecord(0, int(registered.sum()), int(registered.sum()), colmap.focal_px, 0, seconds)
+    # No map has scored them yet: the held images are the first round's by being held.
+    inliers = np.zeros(len(run.inputs), np.int64)
     return _State(0, head.state_dict(), colmap.world_to_cam_n44, inliers, colmap.focal_px / run.focal_px(1.0),
-                  [record], seconds, False)
+                  [record], seconds, False, registered.copy())
 
 
 def _mapping_round(run: _Reconstruction, state: _State) -> _State:
@@ -247,7 +264,7 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
                     f"round {number} ({len(images)} images)")
     outcome = train_head(head, run.cache, plan, run.device)
     focal_factor = state.focal_factor * outcome.focal_factor
-    registration = run.register_all(head, focal_factor, f"round {number} register")
+    registration = run.register_all(head, focal_factor, f"round {number} register", held=state.held_poses())
     registered = registration.inliers_n > config.registration_confidence
     seconds = time.perf_counter() - start
     record = RoundRecord(number, len(images), int(registered.sum()), run.focal_px(focal_factor),
@@ -259,7 +276,7 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
     finished = rounds_over(record.registered, best_registered, len(run.inputs), number, config.max_rounds)
     return _State(number, head.state_dict(), registration.world_to_cam_n44, registration.inliers_n,
                   focal_factor, state.history + [record],
-                  state.seconds + seconds, finished)
+                  state.seconds + seconds, finished, state.held_n)
 
 
 def _final_refit(run: _Reconstruction, state: _State) -> tuple[Head, float, Registration, int]:
@@ -272,7 +289,7 @@ def _final_refit(run: _Reconstruction, state: _State) -> tuple[Head, float, Regi
                     config.final_pose_wait, config.seed * 1000 + 999, f"final refit ({len(images)} images)")
     outcome = train_head(head, run.cache, plan, run.device)
     focal_factor = state.focal_factor * outcome.focal_factor
-    registration = run.register_all(head, focal_factor, "final register", points=True)
+    registration = run.register_all(head, focal_factor, "final register", points=True, held=state.held_poses())
     return head, focal_factor, registration, outcome.iterations
 
 
@@ -317,7 +334,7 @@ def reconstruct(
         head = Head(torch.zeros(3)).to(device)
         head.load_state_dict(state.head)
         focal_factor, iterations = state.focal_factor, 0
-        registration = run.register_all(head, focal_factor, "final register", points=True)
+        registration = run.register_all(head, focal_factor, "final register", points=True, held=state.held_poses())
     final = RoundRecord(state.round + 1, len(run.registered(state)),
                         int((registration.inliers_n > config.registration_confidence).sum()),
                         run.focal_px(focal_factor), iterations, time.perf_counter() - final_start)

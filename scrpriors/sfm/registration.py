@@ -42,6 +42,18 @@ def with_focal_factor(intrinsics: Intrinsics, factor: float) -> Intrinsics:
     return replace(intrinsics, fx=intrinsics.fx * factor, fy=intrinsics.fy * factor)
 
 
+def _within_px(
+    pixels_n2: np.ndarray, coords_n3: np.ndarray, resized: Intrinsics, world_to_cam: np.ndarray, max_error_px: float
+) -> np.ndarray:
+    """(N,) bool: the prediction lies in front of the camera and reprojects within `max_error_px`."""
+    cam_n3 = coords_n3 @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    depth = cam_n3[:, 2]
+    safe = np.where(depth > 1e-6, depth, 1.0)
+    u = cam_n3[:, 0] / safe * resized.fx + resized.cx
+    v = cam_n3[:, 1] / safe * resized.fy + resized.cy
+    return (depth > 1e-6) & (np.hypot(u - pixels_n2[:, 0], v - pixels_n2[:, 1]) < max_error_px)
+
+
 def _confident_points(
     rgb_hw3: np.ndarray,
     pixels_n2: np.ndarray,
@@ -51,12 +63,7 @@ def _confident_points(
     world_to_cam: np.ndarray,
     max_error_px: float,
 ) -> ImagePoints:
-    cam_n3 = coords_n3 @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
-    depth = cam_n3[:, 2]
-    safe = np.where(depth > 1e-6, depth, 1.0)
-    u = cam_n3[:, 0] / safe * resized.fx + resized.cx
-    v = cam_n3[:, 1] / safe * resized.fy + resized.cy
-    keep = (depth > 1e-6) & (np.hypot(u - pixels_n2[:, 0], v - pixels_n2[:, 1]) < max_error_px)
+    keep = _within_px(pixels_n2, coords_n3, resized, world_to_cam, max_error_px)
     original_pixels = pixels_n2[keep] * (original.fx / resized.fx)
     columns = np.clip(original_pixels[:, 0].astype(int), 0, original.width - 1)
     rows = np.clip(original_pixels[:, 1].astype(int), 0, original.height - 1)
@@ -72,19 +79,27 @@ def register_images(
     device: torch.device,
     desc: str = "register",
     points_within_px: float | None = None,
+    held_world_to_cam: dict[int, np.ndarray] | None = None,
 ) -> Registration:
     """The pose of each frame against `head`, its focal length scaled by `focal_factor`; with
-    `points_within_px`, also each image's predictions that reproject within that many pixels."""
+    `points_within_px`, also each image's predictions that reproject within that many pixels.
+    A frame in `held_world_to_cam` (by position in `frames`) keeps that pose, scored by the
+    same rule as RANSAC's inliers: its predictions within the threshold of it."""
+    held_world_to_cam = held_world_to_cam or {}
     poses, inliers, points = [], [], []
     head.eval()
-    for frame in track(frames, desc=desc, unit="img"):
+    for position, frame in enumerate(track(frames, desc=desc, unit="img")):
         intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
         rgb = frame.load_rgb()
         pixels_n2, coords_n3, resized = predict_coordinates(encoder, head, rgb, intrinsics, device)
-        estimate = estimate_pose(pixels_n2, coords_n3, resized, ransac)
-        world_to_cam = invert_pose(estimate.cam_to_world)
+        if position in held_world_to_cam:
+            world_to_cam = held_world_to_cam[position]
+            count = int(_within_px(pixels_n2, coords_n3, resized, world_to_cam, ransac.threshold_px).sum())
+        else:
+            estimate = estimate_pose(pixels_n2, coords_n3, resized, ransac)
+            world_to_cam, count = invert_pose(estimate.cam_to_world), estimate.inliers
         poses.append(world_to_cam)
-        inliers.append(estimate.inliers)
+        inliers.append(count)
         if points_within_px is not None:
             points.append(
                 _confident_points(rgb, pixels_n2, coords_n3, resized, intrinsics, world_to_cam, points_within_px)

@@ -51,6 +51,8 @@ class TrainingPlan:
     refinement_lr: float
     seed: int
     desc: str
+    held_m: np.ndarray | None = None
+    """(M,) bool: poses kept as given while the others are refined (COLMAP's, with --init colmap)."""
 
 
 @dataclass
@@ -75,13 +77,16 @@ class _Geometry:
         self.scale_v = cache.scale_v.to(device)
         initial_m34 = torch.from_numpy(plan.world_to_cam_m44[:, :3]).float()
         self.poses = PoseRefiner(initial_m34).to(device)
+        held_m = np.zeros(len(plan.images), bool) if plan.held_m is None else plan.held_m
+        self.held_m11 = torch.as_tensor(held_m, device=device).view(-1, 1, 1)
         self.focal = FocalRefiner().to(device)
         cameras = [[k.fx, k.fy, k.cx, k.cy] for k in plan.intrinsics]
         self.k0_m4 = torch.tensor(cameras, dtype=torch.float32, device=device)
 
     def views(self, view_b: torch.Tensor, refine_poses: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(B, 3, 4) world-to-camera, (B, 3, 4) camera-to-world and (B, 3, 3) K of each row."""
-        world_to_cam_m34 = self.poses() if refine_poses else self.poses.initial_m12.view(-1, 3, 4)
+        initial_m34 = self.poses.initial_m12.view(-1, 3, 4)
+        world_to_cam_m34 = torch.where(self.held_m11, initial_m34, self.poses()) if refine_poses else initial_m34
         world_to_cam_b34 = self.rotation_v33[view_b] @ world_to_cam_m34[self.view_local_v[view_b]]
         rotation_t = world_to_cam_b34[:, :, :3].transpose(1, 2)
         cam_to_world_b34 = torch.cat([rotation_t, -rotation_t @ world_to_cam_b34[:, :, 3:]], dim=2)
@@ -95,7 +100,8 @@ class _Geometry:
 
     def refined_world_to_cam(self) -> np.ndarray:
         with torch.no_grad():
-            poses_m34 = self.poses().cpu().double().numpy()
+            initial_m34 = self.poses.initial_m12.view(-1, 3, 4)
+            poses_m34 = torch.where(self.held_m11, initial_m34, self.poses()).cpu().double().numpy()
         bottom = np.tile(np.array([[[0.0, 0.0, 0.0, 1.0]]]), (len(poses_m34), 1, 1))
         return np.concatenate([poses_m34, bottom], axis=1)
 
