@@ -255,6 +255,39 @@ def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
     assert not np.allclose(written_n44[~held], np.eye(4)), "the other images are registered by RANSAC"
 
 
+@pytest.mark.parametrize("start", ["seed", "fresh"])
+def test_round_one_starts_from_the_seed_head_or_a_fresh_one(room, tmp_path, monkeypatch, start):
+    import copy
+
+    import torch
+
+    from scrpriors.sfm import seeding
+
+    heads = {}
+
+    def spy(module, key_of):
+        trained = module.train_head
+
+        def train_head(head, cache, plan, device):
+            key = key_of(plan)
+            if key == "round 1":
+                heads["round 1"] = copy.deepcopy(head.state_dict())
+            outcome = trained(head, cache, plan, device)
+            if key == "seed":
+                heads["seed"] = copy.deepcopy(head.state_dict())
+            return outcome
+
+        monkeypatch.setattr(module, "train_head", train_head)
+
+    spy(seeding, lambda plan: "seed")
+    spy(reconstruct_module, lambda plan: plan.desc.split(" (")[0])
+    args = ["reconstruct", str(room), str(tmp_path / "out"), "--frames", "range:0:8", "--focal-search", "1",
+            "--registration-confidence", "0", "--max-rounds", "1", "--round-one-head", start, *TINY_OPTIONS]
+    assert main(args) == 0
+    same = all(torch.equal(heads["seed"][k], heads["round 1"][k]) for k in heads["seed"])
+    assert same == (start == "seed")
+
+
 @pytest.mark.slow  # three seed mappings, each scored on twelve images
 def test_the_seed_is_the_candidate_that_registers_most(room, monkeypatch):
     import torch

@@ -16,6 +16,9 @@ location along each ray, a plane; 'far' to ACE's initialisation point 10 m along
 
 INITS = ("seed", "colmap")
 
+ROUND_ONE_HEADS = ("seed", "fresh")
+"""Round 1's head: warm-started from the seed's, or a fresh one as ACE0 starts it."""
+
 ACE0_PRIOR_WEIGHTS = {"diffusion": 200.0}
 """Where the paper's ACE0 weight differs from its ACE relocalization weight (priors.PRIORS)."""
 
@@ -89,6 +92,10 @@ class ReconstructConfig:
     )
     registration_iterations: int = setting(2000, "most RANSAC iterations to register an image", minimum=1)
     max_rounds: int = setting(100, "most mapping rounds", minimum=1)
+    round_one_head: str = setting(
+        "seed", "round 1's head: 'seed' (warm-started from the seed's head) or 'fresh' (ACE0's; later rounds always "
+        "warm-start from the last); with --init colmap it is always fresh", choices=ROUND_ONE_HEADS,
+    )
     final_iterations: int = setting(
         25_000, "iterations of the final refit of a fresh head on all registered images", minimum=1
     )

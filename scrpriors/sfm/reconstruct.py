@@ -241,12 +241,11 @@ def _colmap_state(run: _Reconstruction, folder: Path, depth_network: DepthNetwor
     if registered.sum() < 2:
         logger.warning("COLMAP registered %d image(s): seeding as ACE0 does instead", registered.sum())
         return None
-    centres = np.stack([np.linalg.inv(colmap.world_to_cam_n44[i])[:3, 3] for i in np.flatnonzero(registered)])
-    head = Head(torch.from_numpy(centres.mean(0)).float())
     seconds = time.perf_counter() - start
     record = RoundRecord(0, int(registered.sum()), int(registered.sum()), colmap.focal_px, 0, seconds)
     # No map has scored them yet: the held images are the first round's by being held.
     inliers = np.zeros(len(run.inputs), np.int64)
+    head = _fresh_head(colmap.world_to_cam_n44, [int(i) for i in np.flatnonzero(registered)], config.seed * 1000)
     return _State(0, head.state_dict(), colmap.world_to_cam_n44, inliers, colmap.focal_px / run.focal_px(1.0),
                   [record], seconds, False, registered.copy())
 
@@ -256,8 +255,11 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
     number = state.round + 1
     start = time.perf_counter()
     images = run.registered(state)
-    head = Head(torch.zeros(3)).to(run.device)
-    head.load_state_dict(state.head)
+    if number == 1 and config.round_one_head == "fresh":
+        head = _fresh_head(state.world_to_cam_n44, images, config.seed * 1000 + 100).to(run.device)
+    else:
+        head = Head(torch.zeros(3)).to(run.device)
+        head.load_state_dict(state.head)
     schedule = WarmupCooldown(config.min_lr, config.max_lr, config.warmup_iterations, config.cooldown_iterations,
                               config.round_iterations, config.cooldown_inlier_ratio)
     plan = run.plan(images, state, schedule, ROUND_TAU, 0, config.seed * 1000 + 100 + number,
@@ -265,13 +267,14 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
     outcome = train_head(head, run.cache, plan, run.device)
     focal_factor = state.focal_factor * outcome.focal_factor
     registration = run.register_all(head, focal_factor, f"round {number} register", held=state.held_poses())
-    registered = registration.inliers_n > config.registration_confidence
+    registered = (registration.inliers_n > config.registration_confidence) | state.held_n
     seconds = time.perf_counter() - start
     record = RoundRecord(number, len(images), int(registered.sum()), run.focal_px(focal_factor),
                          outcome.iterations, seconds)
-    logger.info("round %d: %d images mapped in %d iterations; %d of %d above %d inliers, focal %.1f px (%.0f s)",
+    held = f" or held from COLMAP ({int(state.held_n.sum())})" if state.held_n.any() else ""
+    logger.info("round %d: %d images mapped in %d iterations; %d of %d above %d inliers%s, focal %.1f px (%.0f s)",
                 number, len(images), outcome.iterations, record.registered, len(run.inputs),
-                config.registration_confidence, record.focal, seconds)
+                config.registration_confidence, held, record.focal, seconds)
     best_registered = max(r.registered for r in state.history)
     finished = rounds_over(record.registered, best_registered, len(run.inputs), number, config.max_rounds)
     return _State(number, head.state_dict(), registration.world_to_cam_n44, registration.inliers_n,
@@ -279,12 +282,17 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
                   state.seconds + seconds, finished, state.held_n)
 
 
+def _fresh_head(world_to_cam_n44: np.ndarray, images: list[int], seed: int) -> Head:
+    """A new head centred, as ACE initialises it, on the mean camera centre of `images`."""
+    centres = np.stack([np.linalg.inv(world_to_cam_n44[i])[:3, 3] for i in images])
+    torch.manual_seed(seed)
+    return Head(torch.from_numpy(centres.mean(0)).float())
+
+
 def _final_refit(run: _Reconstruction, state: _State) -> tuple[Head, float, Registration, int]:
     config = run.config
     images = run.registered(state)
-    centres = np.stack([np.linalg.inv(state.world_to_cam_n44[i])[:3, 3] for i in images])
-    torch.manual_seed(config.seed * 1000 + 999)
-    head = Head(torch.from_numpy(centres.mean(0)).float()).to(run.device)
+    head = _fresh_head(state.world_to_cam_n44, images, config.seed * 1000 + 999).to(run.device)
     plan = run.plan(images, state, OneCycle(config.final_max_lr, config.final_iterations), None,
                     config.final_pose_wait, config.seed * 1000 + 999, f"final refit ({len(images)} images)")
     outcome = train_head(head, run.cache, plan, run.device)

@@ -27,7 +27,7 @@ class RoundRecord:
     mapped: int
     """Images mapped in this round."""
     registered: int
-    """Images above the rounds' selection threshold (--registration-confidence) after it."""
+    """Images the next round would map: above --registration-confidence after it, or held (COLMAP's)."""
     focal: float
     """Focal length of the first image after it, original pixels."""
     iterations: int
