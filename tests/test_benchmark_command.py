@@ -9,6 +9,7 @@ import json
 import math
 import socket
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -338,3 +339,25 @@ def test_ray_backend_gives_the_local_backends_table(tmp_path, room, monkeypatch)
     assert len(_results(tmp_path / "ray")) == 2
     for name in ("results.csv", "results.md"):
         assert (tmp_path / "ray" / name).read_text() == (tmp_path / "local" / name).read_text()
+
+
+SHIPPED_SPECS = Path(__file__).resolve().parents[1] / "benchmarks" / "specs"
+
+
+@pytest.mark.parametrize(
+    ("name", "runs", "kinds", "priors"),
+    [
+        ("paper-table1-scannet.toml", 20 * 6, {"reconstruct"}, 6),
+        ("paper-7scenes-relocalization.toml", 7 * 2 * 6 * 5, {"ace", "glace"}, 6),
+        ("paper-indoor6-relocalization.toml", 6 * 2 * 4 * 5, {"ace", "glace"}, 4),
+        ("redkitchen-priors.toml", 2, {"ace"}, 2),
+    ],
+)
+def test_shipped_specs_plan_the_papers_tables(name, runs, kinds, priors):
+    """Each shipped spec reads as a whole and plans the table it names: scenes x methods x priors x seeds."""
+    spec = read_spec(SHIPPED_SPECS / name)
+    planned = plan_runs(spec, "cpu")
+    assert len(planned) == runs and {r.kind for r in planned} == kinds
+    assert len({r.prior for r in planned}) == priors and len({r.id for r in planned}) == runs
+    if name.startswith("paper-"):
+        assert {r.mapping.preset if r.mapping else r.reconstruct.preset for r in planned} == {"paper"}
