@@ -92,9 +92,14 @@ def _add_preset_and_config(
         "--preset",
         choices=sorted(presets),
         default=None,
-        help=f"{presets_help} (default: paper with CUDA, else cpu)",
+        help=f"{presets_help} (default: paper with CUDA; on the CPU, cpu where it computes bf16 in hardware, "
+        "else cpu-fp32)",
     )
-    notes = {name: f"paper: {getattr(config_type(), name)}, cpu: {value}" for name, value in presets["cpu"].items()}
+    notes = {}
+    for preset, values in presets.items():
+        for name, value in values.items():
+            notes.setdefault(name, f"paper: {getattr(config_type(), name)}")
+            notes[name] += f", {preset}: {value}"
     add_config_options(parser, config_type, skip=("preset",), defaults_note=notes)
 
 
@@ -145,7 +150,11 @@ def _add_map(commands: argparse._SubParsersAction) -> None:
     mapping.add_argument("scene", type=Path, metavar="SCENE", help=SCENE_HELP)
     mapping.add_argument("map", type=Path, metavar="MAP", help="map file to write")
     _add_scene_options(mapping, "train")
-    _add_preset_and_config(mapping, MappingConfig, PRESETS, "cpu: short schedule for a laptop CPU; paper: ACE's")
+    _add_preset_and_config(
+        mapping, MappingConfig, PRESETS,
+        "cpu: short schedule for a laptop CPU with bf16 in hardware; cpu-fp32: shorter, at 360 px, for one without; "
+        "paper: ACE's",
+    )
     mapping.set_defaults(run=_run_map)
 
 
@@ -189,7 +198,8 @@ def _add_reconstruct(commands: argparse._SubParsersAction) -> None:
     )
     _add_scene_options(reconstruct, "train")
     _add_preset_and_config(
-        reconstruct, ReconstructConfig, RECONSTRUCT_PRESETS, "cpu: short rounds for a laptop CPU; paper: ACE0's"
+        reconstruct, ReconstructConfig, RECONSTRUCT_PRESETS,
+        "cpu: short rounds for a laptop CPU; cpu-fp32: the same (no shorter budget measured yet); paper: ACE0's",
     )
     reconstruct.set_defaults(run=_run_reconstruct)
 

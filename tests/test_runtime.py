@@ -54,3 +54,18 @@ def test_the_cli_refuses_a_bad_cpu_precision_before_any_work(monkeypatch, tmp_pa
     assert main(["synth", str(tmp_path / "rooms"), "--scenes", "1"]) == 2
     assert "SCRPRIORS_CPU_PRECISION='half' is not a CPU precision" in capsys.readouterr().err
     assert not (tmp_path / "rooms").exists()
+
+
+@pytest.mark.parametrize(("precision", "cuda", "preset"), [("bf16", False, "cpu"), ("fp32", False, "cpu-fp32"),
+                                                           ("fp32", True, "paper")])
+def test_the_default_preset_follows_the_device_and_the_cpus_compute_type(monkeypatch, precision, cuda, preset):
+    """A CPU without bf16 in hardware maps in fp32, 5-7x slower: it gets the shorter budget."""
+    from scrpriors.mapping.config import config_from_preset, default_preset
+    from scrpriors.sfm.config import config_from_preset as reconstruct_config
+
+    monkeypatch.setenv(CPU_PRECISION_VARIABLE, precision)
+    assert default_preset(cuda) == preset
+    mapping = config_from_preset(preset)
+    assert reconstruct_config(preset).preset == preset, "reconstruct and benchmark take the same name"
+    if preset == "cpu-fp32":
+        assert mapping.iterations < config_from_preset("cpu").iterations and mapping.short_side == 360

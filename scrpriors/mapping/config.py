@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
+
 from scrpriors.global_features.descriptor import POOLED
 from scrpriors.mapping.losses import LOSS_STRUCTURES
 from scrpriors.mapping.priors import PRIORS, check_prior_settings
@@ -11,6 +13,7 @@ from scrpriors.nets.encoder import SHIPPED
 from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.global_input import GLOBAL_NOISE_STD
 from scrpriors.nets.image_input import SHORT_SIDE
+from scrpriors.runtime import cpu_compute_dtype
 from scrpriors.settings import check_order, check_settings, config_with_preset, option_name, setting
 
 DEFAULT_ENCODER = SHIPPED
@@ -124,12 +127,18 @@ class MappingConfig:
 PRESETS: dict[str, dict] = {
     "paper": {},
     "cpu": {"buffer_size": 1_000_000, "iterations": 10_000},
+    "cpu-fp32": {"buffer_size": 1_000_000, "iterations": 2_000, "short_side": 360},
 }
-"""Overrides of MappingConfig's defaults; 'cpu' maps ~500 frames in ~12 min on 2 cores."""
+"""Overrides of MappingConfig's defaults. 'cpu' maps ~500 frames in 12-16 min on 2 cores that
+multiply bf16 in hardware (AMX); 'cpu-fp32' is the budget of CPUs without it, where fp32 is 5-7x
+slower: ~500 frames in ~20 min on 2 AVX2 cores (docs/results.md, "A budget for CPUs without bf16")."""
 
 
 def default_preset(cuda_available: bool) -> str:
-    return "paper" if cuda_available else "cpu"
+    """'paper' with CUDA; on the CPU, 'cpu' where it computes bf16 natively, else 'cpu-fp32'."""
+    if cuda_available:
+        return "paper"
+    return "cpu" if cpu_compute_dtype() == torch.bfloat16 else "cpu-fp32"
 
 
 def config_from_preset(preset: str, /, **overrides) -> MappingConfig:

@@ -135,8 +135,10 @@ PRESETS: dict[str, dict] = {
         "registration_iterations": 1000,
     },
 }
+PRESETS["cpu-fp32"] = PRESETS["cpu"]
 """Overrides of ReconstructConfig's defaults; 'cpu' reconstructs 200 images at 640x480 in
-under 30 minutes on 2 cores."""
+under 30 minutes on 2 cores with bf16 in hardware. 'cpu-fp32' (the default where the CPU has
+no bf16) is the same budget: no shorter one is measured for reconstruction yet."""
 
 
 def config_from_preset(preset: str, /, **overrides) -> ReconstructConfig:
