@@ -106,7 +106,7 @@ def test_truncated_jpeg_is_an_error_naming_it(tmp_path):
         (["map", "{scene}", "{tmp}/m.pt", "--encoder", "{tmp}/garbage.bin"], "garbage.bin: not a torch weights"),
         (["map", "{scene}", "{tmp}/m.pt", "--encoder", "{tmp}/a_map.pt"], "a_map.pt: holds no encoder weights"),
         (["map", "{scene}", "{tmp}/folder"], "folder: is a folder; give the map a file path"),
-        (["map", "{scene}", "{tmp}/m.pt", "--aug-scale-min", "0.001"],
+        (["map", "{scene}", "{tmp}/m.pt", "--aug-scale-min", "0.001", "--short-side", "480"],
          "--aug-scale-min 0.001: the smallest rescaled image would be 0.5 px on its shorter side"),
         (["map", "{scene}", "{tmp}/w.pt"], "w.pt.work: is a file, where this run keeps"),
         (["map", "{scene}", "{tmp}/m.pt", "--laplace-b", "0.3"],
