@@ -213,9 +213,10 @@ def test_colmap_start_registers_a_textured_room_at_metric_scale(room, tmp_path):
     start = colmap_start(prepare_input(scene), tmp_path / "colmap", False, None, median_depth)
     assert start.registered_n.sum() >= 6, "SIFT finds too little in these renders for all 12 (COLMAP: 8 of 12)"
     centres = np.stack([np.linalg.inv(m)[:3, 3] for m in start.world_to_cam_n44[start.registered_n]])
-    # COLMAP places a few of these renders wrongly (repeated texture); the others fix the scale.
+    # COLMAP places a few of these renders wrongly (repeated texture), and how many varies between
+    # runs (4 or 5 of 8 consistent in a clean clone and here); the others fix the scale.
     fit, inliers = robust_similarity(centres, truth[start.registered_n, :3, 3], 0.05)
-    assert inliers.sum() >= 5 and 0.8 < fit.scale < 1.25, "scaled so that the median point depth is metric"
+    assert inliers.sum() >= 4 and 0.8 < fit.scale < 1.25, "scaled so that the median point depth is metric"
 
 
 def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):
