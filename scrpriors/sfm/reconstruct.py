@@ -199,10 +199,12 @@ class _Reconstruction:
             held_m=state.held_n[images],
         )
 
+    def chosen_n(self, inliers_n: np.ndarray, held_n: np.ndarray) -> np.ndarray:
+        """(N,) bool: the images a round maps, above --registration-confidence or held."""
+        return (inliers_n > self.config.registration_confidence) | held_n
+
     def registered(self, state: _State) -> list[int]:
-        """The images a round maps: above --registration-confidence, and every held one."""
-        chosen = (state.inliers_n > self.config.registration_confidence) | state.held_n
-        return [int(i) for i in np.flatnonzero(chosen)]
+        return [int(i) for i in np.flatnonzero(self.chosen_n(state.inliers_n, state.held_n))]
 
     def focal_px(self, focal_factor: float) -> float:
         return self.inputs.frames[0].intrinsics.fx * focal_factor
@@ -267,7 +269,7 @@ def _mapping_round(run: _Reconstruction, state: _State) -> _State:
     outcome = train_head(head, run.cache, plan, run.device)
     focal_factor = state.focal_factor * outcome.focal_factor
     registration = run.register_all(head, focal_factor, f"round {number} register", held=state.held_poses())
-    registered = (registration.inliers_n > config.registration_confidence) | state.held_n
+    registered = run.chosen_n(registration.inliers_n, state.held_n)
     seconds = time.perf_counter() - start
     record = RoundRecord(number, len(images), int(registered.sum()), run.focal_px(focal_factor),
                          outcome.iterations, seconds)
