@@ -1,7 +1,7 @@
 """Reconstruction from unposed images (ACE0) on RedKitchen, against ground truth, beside COLMAP.
 
     python benchmarks/reconstruction.py [--every 5] [--variants none laplace-nll ...] [--colmap]
-        [--synth textureless] [--preset cpu] [--seed S] [--out runs/reconstruction]
+        [--synth textureless] [--preset cpu] [--seed S] [--out runs/reconstruction] [--resume]
 
 Every EVERY-th of RedKitchen's 1000 frames is reconstructed without its poses (ground truth
 only scores). --synth VARIANT reconstructs instead a procedural room of that variant
@@ -110,20 +110,21 @@ def _row(evaluation, minutes: float) -> dict:
     }
 
 
-def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path) -> dict:
+def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, resume: bool) -> dict:
     prior, options = parse_variant(variant)
     seeding = "far" if "far" in options else "network" if "network" in options else "laplace"
     init = "colmap" if "colmap" in options else "seed"
     config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding, init=init)
     source = replace(scene, calibrated=False) if "focal" in options else scene
     inputs = prepare_input(source, use_scene_depth=PRIORS[prior].needs_depth)
-    # A fresh run each time: a work folder left by an interrupted run would be resumed.
-    for folder in (out, work_folder_of(out)):
+    # A fresh run unless asked: a work folder left by an interrupted run would be resumed.
+    for folder in (out,) if resume else (out, work_folder_of(out)):
         if folder.exists():
             shutil.rmtree(folder)
     start = time.perf_counter()
     result = reconstruct(inputs, out, config)
-    minutes = (time.perf_counter() - start) / 60
+    # A resumed run's wall time is this session's part; the reconstruction records its stages' total.
+    minutes = (result.seconds if resume else time.perf_counter() - start) / 60
     evaluation = evaluate_poses(read_poses_file(out / POSES_FILE), scene, PAPER_MIN_CONFIDENCE)
     return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal,
                                         "seed_depth": "colmap" if init == "colmap" else seeding}
@@ -205,6 +206,12 @@ def main() -> None:
     parser.add_argument("--preset", default="cpu", choices=("cpu", "paper"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/reconstruction"))
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="carry on an interrupted variant from its work folder (its minutes are then the sum of its "
+        "stages' seconds over every session) instead of starting it afresh",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     if args.synth:
@@ -215,7 +222,8 @@ def main() -> None:
     results_path = args.out / "results.json"
     rows = json.loads(results_path.read_text()) if results_path.is_file() else []
     runs = [
-        (v, lambda v=v: run_variant(scene, v, args.preset, args.seed, args.out / f"{prefix}-{v}-{args.seed}"))
+        (v, lambda v=v: run_variant(scene, v, args.preset, args.seed, args.out / f"{prefix}-{v}-{args.seed}",
+                                         args.resume))
         for v in args.variants
     ]
     if args.colmap:

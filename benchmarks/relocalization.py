@@ -23,9 +23,13 @@ from scrpriors.localize.ransac import RansacConfig, estimate_pose
 
 SETTINGS = {
     "poselib 10000 its": replace(RansacConfig(), max_iterations=10_000),
-    "poselib 4000 its": RansacConfig(),
+    "poselib 4000 its (default)": RansacConfig(),
     "poselib 3000 its": replace(RansacConfig(), max_iterations=3000),
     "poselib 1000 its": replace(RansacConfig(), max_iterations=1000),
+    "poselib 4000 its, all points scored": replace(RansacConfig(), scored_points=0),
+    "poselib 4000 its, 2000 scored": replace(RansacConfig(), scored_points=2000),
+    "poselib 4000 its, 1000 scored": replace(RansacConfig(), scored_points=1000),
+    "poselib 4000 its, 500 scored": replace(RansacConfig(), scored_points=500),
     "dsac 64 hyps": replace(RansacConfig(), solver="dsac"),
 }
 
@@ -50,8 +54,8 @@ def main() -> None:
     print(
         f"{len(scene)} queries; image loading {np.mean(load_ms):.1f} ms, network {np.mean(net_ms):.1f} ms per query\n"
     )
-    print("| setting | 5cm/5deg % | 10cm/5deg % | median cm / deg | solver ms | end-to-end ms |")
-    print("|---|---|---|---|---|---|")
+    print("| setting | 5cm/5deg % | 10cm/5deg % | median cm / deg | solver ms mean | median | end-to-end ms |")
+    print("|---|---|---|---|---|---|---|")
     for name in args.settings:
         errors, solver_ms = [], []
         for frame, (pixels, coords, intrinsics) in zip(scene.frames, predictions, strict=True):
@@ -65,7 +69,7 @@ def main() -> None:
         print(
             f"| {name} | {s.percent_within['5cm/5deg']:.1f} | {s.percent_within['10cm/5deg']:.1f} | "
             f"{s.median_translation_m * 100:.1f} / {s.median_rotation_deg:.2f} | "
-            f"{np.mean(solver_ms):.0f} | {total:.0f} |"
+            f"{np.mean(solver_ms):.0f} | {np.median(solver_ms):.0f} | {total:.0f} |"
         )
 
 

@@ -30,3 +30,12 @@ def test_solvers_recover_the_pose_among_outliers(solver):
     assert rotation_deg < 0.25 and translation_m < 0.01
     assert abs(estimate.inliers - true_inliers) < 0.05 * true_inliers
     np.testing.assert_allclose(invert_pose(invert_pose(estimate.cam_to_world)), estimate.cam_to_world)
+
+
+def test_poselib_scored_on_a_subset_counts_inliers_among_all_points():
+    rng = np.random.default_rng(1)
+    pixels, world, k, cam_to_world, true_inliers = synthetic_correspondences(0.7, rng)
+    estimate = estimate_pose(pixels, world, k, RansacConfig(scored_points=1000))
+    rotation_deg, translation_m = pose_errors(estimate.cam_to_world, cam_to_world)
+    assert rotation_deg < 0.25 and translation_m < 0.01
+    assert len(pixels) > 4 * 1000 and abs(estimate.inliers - true_inliers) < 0.05 * true_inliers

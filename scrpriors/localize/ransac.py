@@ -28,6 +28,12 @@ class RansacConfig:
     threshold_px: float = setting(10.0, "inlier threshold on the reprojection error, pixels", above=0)
     max_iterations: int = setting(4_000, "poselib: RANSAC iteration cap (bounds time per query)", minimum=1)
     min_iterations: int = setting(100, "poselib: iterations run even at a high inlier ratio", minimum=1)
+    scored_points: int = setting(
+        0,
+        "poselib: score RANSAC's hypotheses on this many random correspondences, then refine the best pose "
+        "on its inliers among all of them (0: score on all)",
+        minimum=0,
+    )
     hypotheses: int = setting(64, "dsac: number of pose hypotheses scored", minimum=1)
     refinement_rounds: int = setting(100, "dsac: most rounds of inlier re-selection and PnP refinement", minimum=0)
     seed: int = setting(0, "seed of the random minimal sets", minimum=0)
@@ -53,6 +59,8 @@ def _world_to_cam(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
 def solve_poselib(
     pixels_n2: np.ndarray, coords_n3: np.ndarray, intrinsics: Intrinsics, config: RansacConfig
 ) -> PoseEstimate:
+    """LO-RANSAC; with `scored_points`, on a random subset (each hypothesis costs its scoring, linear in
+    the points), the winner then refined on its inliers among all points, which its count is of."""
     camera = {
         "model": "PINHOLE",
         "width": intrinsics.width,
@@ -65,11 +73,29 @@ def solve_poselib(
         "min_iterations": config.min_iterations,
         "seed": config.seed,
     }
-    pose, info = poselib.estimate_absolute_pose(
-        pixels_n2.astype(np.float64), coords_n3.astype(np.float64), camera, ransac, {}
-    )
-    world_to_cam = _world_to_cam(np.asarray(pose.R), np.asarray(pose.t))
-    return PoseEstimate(invert_pose(world_to_cam), int(info["num_inliers"]))
+    pixels_n2, coords_n3 = pixels_n2.astype(np.float64), coords_n3.astype(np.float64)
+    if not 0 < config.scored_points < len(pixels_n2):
+        pose, info = poselib.estimate_absolute_pose(pixels_n2, coords_n3, camera, ransac, {})
+        return PoseEstimate(invert_pose(_poselib_world_to_cam(pose)), int(info["num_inliers"]))
+    subset = np.random.default_rng(config.seed).choice(len(pixels_n2), config.scored_points, replace=False)
+    pose, _ = poselib.estimate_absolute_pose(pixels_n2[subset], coords_n3[subset], camera, ransac, {})
+    inliers = _inliers(_poselib_world_to_cam(pose), coords_n3, pixels_n2, intrinsics, config.threshold_px)
+    if inliers.sum() > 3:
+        pose, _ = poselib.refine_absolute_pose(pixels_n2[inliers], coords_n3[inliers], pose, camera, {})
+    world_to_cam = _poselib_world_to_cam(pose)
+    inliers = _inliers(world_to_cam, coords_n3, pixels_n2, intrinsics, config.threshold_px)
+    return PoseEstimate(invert_pose(world_to_cam), int(inliers.sum()))
+
+
+def _poselib_world_to_cam(pose: poselib.CameraPose) -> np.ndarray:
+    return _world_to_cam(np.asarray(pose.R), np.asarray(pose.t))
+
+
+def _inliers(
+    world_to_cam: np.ndarray, coords_n3: np.ndarray, pixels_n2: np.ndarray, intrinsics: Intrinsics, threshold_px: float
+) -> np.ndarray:
+    """(N,) bool: the points that reproject within the threshold."""
+    return _reprojection_errors(world_to_cam[None], coords_n3, pixels_n2, intrinsics.matrix)[0] < threshold_px
 
 
 def _reprojection_errors(
