@@ -21,15 +21,18 @@ from scrpriors.geometry import pose_errors
 from scrpriors.localize.localizer import ScenePredictor
 from scrpriors.localize.ransac import RansacConfig, estimate_pose
 
+REFINED_AGAIN = "poselib 4000 its, all but one scored"
+"""All points but one scored, so that the subset's path runs on (nearly) every point: does its final
+refinement on all inliers, rather than the subset, change the accuracy?"""
 SETTINGS = {
     "poselib 10000 its": replace(RansacConfig(), max_iterations=10_000),
     "poselib 4000 its (default)": RansacConfig(),
     "poselib 3000 its": replace(RansacConfig(), max_iterations=3000),
     "poselib 1000 its": replace(RansacConfig(), max_iterations=1000),
-    "poselib 4000 its, all points scored": replace(RansacConfig(), scored_points=0),
     "poselib 4000 its, 2000 scored": replace(RansacConfig(), scored_points=2000),
     "poselib 4000 its, 1000 scored": replace(RansacConfig(), scored_points=1000),
     "poselib 4000 its, 500 scored": replace(RansacConfig(), scored_points=500),
+    REFINED_AGAIN: RansacConfig(),
     "dsac 64 hyps": replace(RansacConfig(), solver="dsac"),
 }
 
@@ -60,7 +63,8 @@ def main() -> None:
         errors, solver_ms = [], []
         for frame, (pixels, coords, intrinsics) in zip(scene.frames, predictions, strict=True):
             start = time.perf_counter()
-            estimate = estimate_pose(pixels, coords, intrinsics, SETTINGS[name])
+            config = replace(SETTINGS[name], scored_points=len(pixels) - 1) if name == REFINED_AGAIN else SETTINGS[name]
+            estimate = estimate_pose(pixels, coords, intrinsics, config)
             solver_ms.append(1000 * (time.perf_counter() - start))
             errors.append(pose_errors(estimate.cam_to_world, frame.cam_to_world))
         r, t = np.array(errors).T

@@ -59,8 +59,8 @@ def _world_to_cam(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
 def solve_poselib(
     pixels_n2: np.ndarray, coords_n3: np.ndarray, intrinsics: Intrinsics, config: RansacConfig
 ) -> PoseEstimate:
-    """LO-RANSAC; with `scored_points`, on a random subset (each hypothesis costs its scoring, linear in
-    the points), the winner then refined on its inliers among all points, which its count is of."""
+    """LO-RANSAC. With `scored_points`, on a random subset (a hypothesis costs its scoring, linear in
+    the points); the winner is then refined on its inliers among all points and counts those."""
     camera = {
         "model": "PINHOLE",
         "width": intrinsics.width,
