@@ -79,11 +79,11 @@ def solve_poselib(
         return PoseEstimate(invert_pose(_poselib_world_to_cam(pose)), int(info["num_inliers"]))
     subset = np.random.default_rng(config.seed).choice(len(pixels_n2), config.scored_points, replace=False)
     pose, _ = poselib.estimate_absolute_pose(pixels_n2[subset], coords_n3[subset], camera, ransac, {})
-    inliers = _inliers(_poselib_world_to_cam(pose), coords_n3, pixels_n2, intrinsics, config.threshold_px)
+    inliers = reprojects_within(pixels_n2, coords_n3, intrinsics, _poselib_world_to_cam(pose), config.threshold_px)
     if inliers.sum() > 3:
         pose, _ = poselib.refine_absolute_pose(pixels_n2[inliers], coords_n3[inliers], pose, camera, {})
     world_to_cam = _poselib_world_to_cam(pose)
-    inliers = _inliers(world_to_cam, coords_n3, pixels_n2, intrinsics, config.threshold_px)
+    inliers = reprojects_within(pixels_n2, coords_n3, intrinsics, world_to_cam, config.threshold_px)
     return PoseEstimate(invert_pose(world_to_cam), int(inliers.sum()))
 
 
@@ -91,11 +91,12 @@ def _poselib_world_to_cam(pose: poselib.CameraPose) -> np.ndarray:
     return _world_to_cam(np.asarray(pose.R), np.asarray(pose.t))
 
 
-def _inliers(
-    world_to_cam: np.ndarray, coords_n3: np.ndarray, pixels_n2: np.ndarray, intrinsics: Intrinsics, threshold_px: float
+def reprojects_within(
+    pixels_n2: np.ndarray, coords_n3: np.ndarray, intrinsics: Intrinsics, world_to_cam: np.ndarray, max_error_px: float
 ) -> np.ndarray:
-    """(N,) bool: the points that reproject within the threshold."""
-    return _reprojection_errors(world_to_cam[None], coords_n3, pixels_n2, intrinsics.matrix)[0] < threshold_px
+    """(N,) bool: the point lies in front of the camera and reprojects within `max_error_px` of its
+    pixel (RANSAC's inlier rule)."""
+    return _reprojection_errors(world_to_cam[None], coords_n3, pixels_n2, intrinsics.matrix)[0] < max_error_px
 
 
 def _reprojection_errors(
@@ -169,7 +170,7 @@ def solve_dsac(
             flags=cv2.SOLVEPNP_ITERATIVE,
         )
         refined = _world_to_cam(cv2.Rodrigues(rvec)[0], tvec)
-        refined_inliers = _reprojection_errors(refined[None], coords_n3, pixels_n2, k)[0] < config.threshold_px
+        refined_inliers = reprojects_within(pixels_n2, coords_n3, intrinsics, refined, config.threshold_px)
         grew = refined_inliers.sum() > inliers.sum()
         if refined_inliers.sum() >= inliers.sum():
             world_to_cam, inliers = refined, refined_inliers

@@ -12,7 +12,7 @@ from torch import nn
 from scrpriors.data.scene import Frame
 from scrpriors.geometry import Intrinsics, invert_pose
 from scrpriors.localize.localizer import predict_coordinates
-from scrpriors.localize.ransac import RansacConfig, estimate_pose
+from scrpriors.localize.ransac import RansacConfig, estimate_pose, reprojects_within
 from scrpriors.progress import track
 
 
@@ -42,18 +42,6 @@ def with_focal_factor(intrinsics: Intrinsics, factor: float) -> Intrinsics:
     return replace(intrinsics, fx=intrinsics.fx * factor, fy=intrinsics.fy * factor)
 
 
-def _within_px(
-    pixels_n2: np.ndarray, coords_n3: np.ndarray, resized: Intrinsics, world_to_cam: np.ndarray, max_error_px: float
-) -> np.ndarray:
-    """(N,) bool: the prediction lies in front of the camera and reprojects within `max_error_px`."""
-    cam_n3 = coords_n3 @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
-    depth = cam_n3[:, 2]
-    safe = np.where(depth > 1e-6, depth, 1.0)
-    u = cam_n3[:, 0] / safe * resized.fx + resized.cx
-    v = cam_n3[:, 1] / safe * resized.fy + resized.cy
-    return (depth > 1e-6) & (np.hypot(u - pixels_n2[:, 0], v - pixels_n2[:, 1]) < max_error_px)
-
-
 def _confident_points(
     rgb_hw3: np.ndarray,
     pixels_n2: np.ndarray,
@@ -63,7 +51,7 @@ def _confident_points(
     world_to_cam: np.ndarray,
     max_error_px: float,
 ) -> ImagePoints:
-    keep = _within_px(pixels_n2, coords_n3, resized, world_to_cam, max_error_px)
+    keep = reprojects_within(pixels_n2, coords_n3, resized, world_to_cam, max_error_px)
     original_pixels = pixels_n2[keep] * (original.fx / resized.fx)
     columns = np.clip(original_pixels[:, 0].astype(int), 0, original.width - 1)
     rows = np.clip(original_pixels[:, 1].astype(int), 0, original.height - 1)
@@ -94,7 +82,7 @@ def register_images(
         pixels_n2, coords_n3, resized = predict_coordinates(encoder, head, rgb, intrinsics, device)
         if position in held_world_to_cam:
             world_to_cam = held_world_to_cam[position]
-            count = int(_within_px(pixels_n2, coords_n3, resized, world_to_cam, ransac.threshold_px).sum())
+            count = int(reprojects_within(pixels_n2, coords_n3, resized, world_to_cam, ransac.threshold_px).sum())
         else:
             estimate = estimate_pose(pixels_n2, coords_n3, resized, ransac)
             world_to_cam, count = invert_pose(estimate.cam_to_world), estimate.inliers
