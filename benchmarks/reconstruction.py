@@ -17,7 +17,9 @@ e.g. 'mono-laplace+focal' or 'none+network+focal'. 'none-focal' and 'none-far', 
 of earlier rows, are 'none+focal' and 'none+far'. --colmap adds pycolmap (SIFT,
 sequential matching, incremental mapping, focal fixed at the calibrated one) on the same
 images; --colmap-focal adds pycolmap with the focal length refined by its bundle adjustment
-from the same 0.7 x diagonal as 'none-focal' (does the sequence itself constrain the focal?).
+from the same 0.7 x diagonal as 'none-focal' (does the sequence itself constrain the focal?);
+--colmap-matching exhaustive makes both match every pair, as `--init colmap` does up to 250
+images (rows 'colmap-exhaustive', 'colmap-focal-exhaustive').
 Registration counts images with more than 1000 inliers (the paper's criterion;
 COLMAP: images in its largest model). Rows accumulate in OUT/results.json (re-running a
 (scene, frames, variant, preset, seed) replaces its row).
@@ -123,15 +125,18 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
             shutil.rmtree(folder)
     start = time.perf_counter()
     result = reconstruct(inputs, out, config)
+    held = len(json.loads((out / "reconstruction.json").read_text())["held_from_colmap"])
     # A resumed run's wall time is this session's part; the reconstruction records its stages' total.
     minutes = (result.seconds if resume else time.perf_counter() - start) / 60
     evaluation = evaluate_poses(read_poses_file(out / POSES_FILE), scene, PAPER_MIN_CONFIDENCE)
     return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal,
-                                        "seed_depth": "colmap" if init == "colmap" else seeding}
+                                        "seed_depth": "colmap" if init == "colmap" else seeding,
+                                        "held_from_colmap": held}
 
 
-def run_colmap(scene: Scene, out: Path, refine_focal: bool) -> dict:
-    """pycolmap on the scene's images: the focal fixed at the calibrated one, or refined from 0.7 x diagonal."""
+def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str) -> dict:
+    """pycolmap on the scene's images: the focal fixed at the calibrated one, or refined from 0.7 x diagonal;
+    `matching` sequential (neighbours in the sequence) or exhaustive (every pair, as `--init colmap` matches)."""
     import pycolmap
 
     if out.exists():
@@ -149,7 +154,8 @@ def run_colmap(scene: Scene, out: Path, refine_focal: bool) -> dict:
     pycolmap.extract_features(
         database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader, device=pycolmap.Device.cpu
     )
-    pycolmap.match_sequential(database, device=pycolmap.Device.cpu)
+    match = pycolmap.match_exhaustive if matching == "exhaustive" else pycolmap.match_sequential
+    match(database, device=pycolmap.Device.cpu)
     options = pycolmap.IncrementalPipelineOptions(
         ba_refine_focal_length=refine_focal, ba_refine_principal_point=False
     )
@@ -199,6 +205,12 @@ def main() -> None:
         help="also run COLMAP with the focal length refined from 0.7 x the image diagonal",
     )
     parser.add_argument(
+        "--colmap-matching",
+        choices=("sequential", "exhaustive"),
+        default="sequential",
+        help="how the COLMAP rows match images: sequential (default) or exhaustive, as --init colmap does",
+    )
+    parser.add_argument(
         "--synth",
         choices=VARIANTS_OF_ROOMS,
         help="reconstruct a rendered procedural room of this variant instead of RedKitchen",
@@ -226,10 +238,11 @@ def main() -> None:
                                          args.resume))
         for v in args.variants
     ]
-    if args.colmap:
-        runs.append(("colmap", lambda: run_colmap(scene, args.out / f"{prefix}-colmap", False)))
-    if args.colmap_focal:
-        runs.append(("colmap-focal", lambda: run_colmap(scene, args.out / f"{prefix}-colmap-focal", True)))
+    matching = "" if args.colmap_matching == "sequential" else "-exhaustive"
+    for wanted, name, refine in ((args.colmap, "colmap", False), (args.colmap_focal, "colmap-focal", True)):
+        if wanted:
+            runs.append((name + matching, lambda name=name, refine=refine: run_colmap(
+                scene, args.out / f"{prefix}-{name}{matching}", refine, args.colmap_matching)))
     for variant, run in runs:
         row = {
             "scene": scene_name,

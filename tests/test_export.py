@@ -139,7 +139,7 @@ def _portrait_reconstruction(tmp_path: Path, inliers: list[int], focal: float, f
     history = [RoundRecord(0, 1, 3, focal, 10, 1.0), RoundRecord(1, 3, 3, focal * focal_factor, 10, 1.0)]
     out = tmp_path / "out"
     write_outputs(out, inputs, registration, focal_factor, Head(torch.zeros(3)),
-                  EncoderIdentity("random:0", "0" * 64), config, history)
+                  EncoderIdentity("random:0", "0" * 64), config, history, np.zeros(len(inliers), bool))
     return out
 
 

@@ -254,6 +254,28 @@ def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
     assert all(abs(e.focal - focal) < 1e-3 for e in entries), "no refinement away from COLMAP's focal"
     assert all(e.confidence > 0 for e in entries[:6]), "a held pose is scored against the map"
     assert not np.allclose(written_n44[~held], np.eye(4)), "the other images are registered by RANSAC"
+    record = json.loads((out / "reconstruction.json").read_text())
+    assert record["held_from_colmap"] == [e.name for e in entries[:6]]
+    assert "6 poses held from COLMAP's start" in (out / "summary.md").read_text()
+
+
+def test_init_colmap_from_uncalibrated_photos_ends_within_3_percent_of_the_true_focal(tmp_path):
+    """Photos without a calibration start at 0.7 x the diagonal (6.7 % off here); COLMAP's bundle
+    adjustment moves it to the truth (-0.0 % on these renders in three runs; +1.8 to +3.2 % with
+    the inward gaze of `room`) and the rounds keep it."""
+    config = SynthConfig(mapping_frames=60, query_frames=0, points=1000, layout="rectangle", gaze="around")
+    walk = synthesize_scene(7, tmp_path / "walk", config).mapping
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for image in sorted((walk / "rgb").iterdir())[:24]:
+        (photos / image.name).symlink_to(image)
+    truth = load_scene(walk).frames[0].intrinsics.fx
+    out = tmp_path / "out"
+    assert main(["reconstruct", str(photos), str(out), "--init", "colmap", "--registration-confidence", "50",
+                 "--max-rounds", "1", *TINY_OPTIONS]) == 0
+    focal = json.loads((out / "reconstruction.json").read_text())["focal_px"]
+    assert abs(focal / truth - 1) < 0.03, f"{focal:.1f} px against the true {truth:.1f} (started at 280.0)"
+    assert all(abs(e.focal - focal) < 1e-3 for e in read_poses_file(out / "poses_final.txt"))
 
 
 @pytest.mark.parametrize("start", ["seed", "fresh"])

@@ -38,6 +38,7 @@ def _subsample(count: int, rng: np.random.Generator) -> np.ndarray:
 def _summary(
     inputs: ReconstructionInput,
     registered_n: np.ndarray,
+    held_n: np.ndarray,
     focal: float,
     history: list[RoundRecord],
     points: int,
@@ -54,6 +55,10 @@ def _summary(
         f"colmap/, and `evaluate-poses` counts the same ones; {POSES_FILE} lists every image with its count.",
         "",
     ]
+    if held_n.any():
+        lines += [f"{int(held_n.sum())} poses held from COLMAP's start ({int((held_n & registered_n).sum())} of them "
+                  "registered); the others were registered by RANSAC against the map. reconstruction.json "
+                  "names them (`held_from_colmap`).", ""]
     if registered_n.sum() <= 1:
         what = "No image registered" if registered_n.sum() == 0 else "Only one image registered"
         lines += [f"**{what}**: the poses file lists every image with its best pose and inlier count.", ""]
@@ -79,7 +84,9 @@ def write_outputs(
     encoder: EncoderIdentity,
     config: ReconstructConfig,
     history: list[RoundRecord],
+    held_n: np.ndarray,
 ) -> None:
+    """`held_n` (N,) bool: the images whose pose was held from COLMAP's start, not registered by RANSAC."""
     # Exported and counted: the paper's registered images, not the rounds' training selection.
     registered_n = is_registered(registration.inliers_n)
     rng = np.random.default_rng(config.seed)
@@ -114,11 +121,12 @@ def write_outputs(
         rounds_plot(staging / "rounds.png", list(range(len(history))),
                     [100 * r.registered / len(inputs) for r in history], [r.focal for r in history])
         write_text_atomically(staging / "summary.md",
-                              _summary(inputs, registered_n, inputs.frames[0].intrinsics.fx * focal_factor,
+                              _summary(inputs, registered_n, held_n, inputs.frames[0].intrinsics.fx * focal_factor,
                                        history, len(cloud_n3), config.registration_confidence))
         write_text_atomically(staging / "reconstruction.json", json.dumps(
             {"images": len(inputs), "registered": int(registered_n.sum()),
              "registered_min_inliers": PAPER_MIN_CONFIDENCE,
              "round_selection_min_inliers": config.registration_confidence,
              "focal_px": inputs.frames[0].intrinsics.fx * focal_factor,
+             "held_from_colmap": [inputs.frames[i].name for i in np.flatnonzero(held_n)],
              "rounds": [asdict(r) for r in history]}, indent=2) + "\n")

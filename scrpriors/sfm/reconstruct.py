@@ -350,7 +350,7 @@ def reconstruct(
                         run.focal_px(focal_factor), iterations, time.perf_counter() - final_start)
     seconds = state.seconds + final.seconds
     history = state.history + [final]
-    write_outputs(out, inputs, registration, focal_factor, head, identity, config, history)
+    write_outputs(out, inputs, registration, focal_factor, head, identity, config, history, state.held_n)
     work.remove()
     registered = int(is_registered(registration.inliers_n).sum())
     result = ReconstructionResult(out, len(inputs), registered, history, final.focal, seconds)
