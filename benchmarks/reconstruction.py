@@ -46,6 +46,7 @@ from scrpriors.data.synthetic.rooms import VARIANTS as VARIANTS_OF_ROOMS
 from scrpriors.eval.pose_evaluation import evaluate_poses
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.resumable import work_folder_of
+from scrpriors.sfm.colmap_start import poses_of_model, run_pycolmap
 from scrpriors.sfm.config import config_from_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.outputs import POSES_FILE
@@ -136,42 +137,22 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
 
 def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str) -> dict:
     """pycolmap on the scene's images: the focal fixed at the calibrated one, or refined from 0.7 x diagonal;
-    `matching` sequential (neighbours in the sequence) or exhaustive (every pair, as `--init colmap` matches)."""
-    import pycolmap
-
-    if out.exists():
-        shutil.rmtree(out)
-    images = out / "images"
-    images.mkdir(parents=True)
-    for frame in scene.frames:
-        (images / frame.name).symlink_to(frame.image_path.resolve())
+    `matching` sequential (neighbours in the sequence) or exhaustive (every pair, as `--init colmap` matches).
+    The same pipeline as `--init colmap`'s start, left at COLMAP's scale (the evaluation aligns with scale)."""
     k = scene.frames[0].intrinsics
     if refine_focal:
         k = initial_intrinsics(k.width, k.height)
     start = time.perf_counter()
-    database = out / "database.db"
-    reader = pycolmap.ImageReaderOptions(camera_model="SIMPLE_PINHOLE", camera_params=f"{k.fx},{k.cx},{k.cy}")
-    pycolmap.extract_features(
-        database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader, device=pycolmap.Device.cpu
-    )
-    match = pycolmap.match_exhaustive if matching == "exhaustive" else pycolmap.match_sequential
-    match(database, device=pycolmap.Device.cpu)
-    options = pycolmap.IncrementalPipelineOptions(
-        ba_refine_focal_length=refine_focal, ba_refine_principal_point=False
-    )
-    models = pycolmap.incremental_mapping(database, images, out / "sparse", options)
+    model, names = run_pycolmap([f.image_path for f in scene.frames], k, out, refine_focal,
+                                exhaustive=matching == "exhaustive")
     minutes = (time.perf_counter() - start) / 60
-    model = max(models.values(), key=lambda m: m.num_reg_images()) if models else None
-    posed = {}
-    focal = k.fx
+    count = len(scene.frames)
+    world_to_cam_n44, registered_n, focal = np.tile(np.eye(4), (count, 1, 1)), np.zeros(count, bool), k.fx
     if model is not None:
-        focal = float(next(iter(model.cameras.values())).focal_length)
-        for image in model.images.values():
-            world_to_cam = np.eye(4)
-            world_to_cam[:3] = image.cam_from_world().matrix()
-            posed[image.name] = np.linalg.inv(world_to_cam)
+        world_to_cam_n44, registered_n, focal = poses_of_model(model, names, count, 1.0)
     entries = [
-        PoseEntry(f.name, posed.get(f.name, np.eye(4)), focal, 1 if f.name in posed else 0) for f in scene.frames
+        PoseEntry(f.name, np.linalg.inv(world_to_cam_n44[i]), focal, int(registered_n[i]))
+        for i, f in enumerate(scene.frames)
     ]
     return _row(evaluate_poses(entries, scene, 0), minutes) | {"rounds": 0, "focal_px": focal}
 

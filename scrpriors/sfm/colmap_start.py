@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scrpriors.geometry import Intrinsics
 from scrpriors.monodepth.network import DepthNetwork
 from scrpriors.sfm.inputs import ReconstructionInput
 
@@ -74,9 +75,12 @@ def _metric_scale(model, names: dict[str, int], inputs: ReconstructionInput, dep
     return target / max(model_median, 1e-9)
 
 
-def colmap_start(inputs: ReconstructionInput, folder: Path, refine_focal: bool,
-                 depth_network: DepthNetwork | None, fallback_depth_m: float) -> ColmapStart:
-    """Run pycolmap on the images in `folder` (a scratch folder, replaced) and return its poses."""
+def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, refine_focal: bool,
+                 exhaustive: bool) -> tuple[object | None, dict[str, int]]:
+    """pycolmap's SIFT structure-from-motion on the images, in `folder` (a scratch folder, replaced):
+    SIMPLE_PINHOLE starting at `intrinsics`, every pair matched or neighbours in the given order,
+    incremental mapping. Returns the model with the most images (None if none) and the index of
+    each image by its name in the model."""
     import pycolmap
 
     if folder.exists():
@@ -85,34 +89,47 @@ def colmap_start(inputs: ReconstructionInput, folder: Path, refine_focal: bool,
     images.mkdir(parents=True)
     # Frame names may hold folders (seq-01/frame-000000.color.png): COLMAP sees flat, numbered links.
     names = {}
-    for index, frame in enumerate(inputs.frames):
-        name = f"{index:06d}{frame.image_path.suffix}"
-        (images / name).symlink_to(frame.image_path.resolve())
+    for index, path in enumerate(image_paths):
+        name = f"{index:06d}{path.suffix}"
+        (images / name).symlink_to(path.resolve())
         names[name] = index
-    k = inputs.frames[0].intrinsics
+    k = intrinsics
     database = folder / "database.db"
     reader = pycolmap.ImageReaderOptions(camera_model="SIMPLE_PINHOLE", camera_params=f"{k.fx},{k.cx},{k.cy}")
     pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               device=pycolmap.Device.cpu)
-    if len(inputs) <= EXHAUSTIVE_UP_TO:
-        pycolmap.match_exhaustive(database, device=pycolmap.Device.cpu)
-    else:
-        pycolmap.match_sequential(database, device=pycolmap.Device.cpu)
+    match = pycolmap.match_exhaustive if exhaustive else pycolmap.match_sequential
+    match(database, device=pycolmap.Device.cpu)
     options = pycolmap.IncrementalPipelineOptions(ba_refine_focal_length=refine_focal, ba_refine_principal_point=False)
     models = pycolmap.incremental_mapping(database, images, folder / "sparse", options)
-    world_to_cam = np.tile(np.eye(4), (len(inputs), 1, 1))
-    registered = np.zeros(len(inputs), bool)
-    if not models:
-        logger.warning("COLMAP registered no image; the rounds start from nothing")
-        return ColmapStart(world_to_cam, registered, k.fx)
-    model = max(models.values(), key=lambda m: m.num_reg_images())
-    scale = _metric_scale(model, names, inputs, depth_network, fallback_depth_m)
+    model = max(models.values(), key=lambda m: m.num_reg_images()) if models else None
+    return model, names
+
+
+def poses_of_model(model, names: dict[str, int], count: int, scale: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """(count, 4, 4) world-to-camera poses of the model's images with translations times `scale`
+    (identity for the others), (count,) bool registered, and the model's focal length."""
+    world_to_cam = np.tile(np.eye(4), (count, 1, 1))
+    registered = np.zeros(count, bool)
     for image in model.images.values():
         index = names[image.name]
         world_to_cam[index, :3] = image.cam_from_world().matrix()
         world_to_cam[index, :3, 3] *= scale
         registered[index] = True
-    focal = float(next(iter(model.cameras.values())).focal_length)
+    return world_to_cam, registered, float(next(iter(model.cameras.values())).focal_length)
+
+
+def colmap_start(inputs: ReconstructionInput, folder: Path, refine_focal: bool,
+                 depth_network: DepthNetwork | None, fallback_depth_m: float) -> ColmapStart:
+    """Run pycolmap on the images in `folder` (a scratch folder, replaced) and return its metric poses."""
+    k = inputs.frames[0].intrinsics
+    model, names = run_pycolmap([f.image_path for f in inputs.frames], k, folder, refine_focal,
+                                exhaustive=len(inputs) <= EXHAUSTIVE_UP_TO)
+    if model is None:
+        logger.warning("COLMAP registered no image; the rounds start from nothing")
+        return ColmapStart(np.tile(np.eye(4), (len(inputs), 1, 1)), np.zeros(len(inputs), bool), k.fx)
+    scale = _metric_scale(model, names, inputs, depth_network, fallback_depth_m)
+    world_to_cam, registered, focal = poses_of_model(model, names, len(inputs), scale)
     logger.info("COLMAP registered %d of %d images, focal %.1f px; scaled x%.3f to metric", registered.sum(),
                 len(inputs), focal, scale)
     return ColmapStart(world_to_cam, registered, focal)
