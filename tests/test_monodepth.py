@@ -17,6 +17,7 @@ from scrpriors.monodepth.config import DepthTrainConfig
 from scrpriors.monodepth.network import SHIPPED_DEPTH, load_depth_network, save_depth_network
 from scrpriors.monodepth.training import EncodedViews, depth_errors, train_depth_network
 from scrpriors.nets.depth_decoder import DepthDecoder
+from scrpriors.nets.image_depth_net import ImageDepthNet
 
 TINY = {"rooms": 8, "frames_per_room": 3, "validation_rooms": 2, "variants": 1, "decoder_width": 32,
         "batch_size": 8, "warmup_steps": 20, "validate_every": 1000, "lr": 2e-3}
@@ -37,9 +38,29 @@ def test_training_lowers_the_depth_error_of_its_views(trained):
     views = EncodedViews(**torch.load(training_views, weights_only=True))
     torch.manual_seed(0)
     untrained = depth_errors(DepthDecoder(TINY["decoder_width"]), views, torch.device("cpu"))
-    decoder = load_depth_network(out / "depth.pt", torch.device("cpu")).decoder
+    decoder = load_depth_network(out / "depth.pt", torch.device("cpu")).network
     learned = depth_errors(decoder, views, torch.device("cpu"))
     assert learned["abs_rel"] < 0.7 * untrained["abs_rel"], (untrained, learned)
+
+
+def test_an_image_network_trains_and_predicts_without_the_encoder(tmp_path):
+    out = tmp_path / "image"
+    config = DepthTrainConfig(**{**TINY, "rooms": 4, "validation_rooms": 1}, network="image", steps=120)
+    train_depth_network(out, config, torch.device("cpu"))
+    record = json.loads((out / "depth.json").read_text())
+    assert "gray image" in record["what"] and record["validation"]["step"] == 120
+    views = EncodedViews(**torch.load(max(out.glob("views/encoded-*.pt"), key=lambda p: p.stat().st_size),
+                                      weights_only=True))
+    assert views.features_nchw.shape[1:] == (1, 240, 320)
+    torch.manual_seed(0)
+    untrained = depth_errors(ImageDepthNet(TINY["decoder_width"]), views, torch.device("cpu"))
+    network = load_depth_network(out / "depth.pt", torch.device("cpu"))
+    assert network.encoder is None
+    learned = depth_errors(network.network, views, torch.device("cpu"))
+    assert learned["abs_rel"] < 0.7 * untrained["abs_rel"], (untrained, learned)
+    rgb = np.random.default_rng(0).integers(0, 255, (300, 500, 3), dtype=np.uint8)
+    prediction = network.predict(rgb, Intrinsics.from_focal(400.0, 500, 300))
+    assert prediction.depth_hw.shape == (300, 500) and (prediction.depth_hw > 0).all()
 
 
 def test_the_shipped_network_beat_its_start_on_held_out_rooms():

@@ -10,7 +10,7 @@ from scrpriors.settings import check_order, check_settings, setting
 
 @dataclass(frozen=True)
 class DepthTrainConfig:
-    """What `train-depth-network` renders and how it trains the depth decoder."""
+    """What `train-depth-network` renders and how it trains the depth network."""
 
     rooms: int = setting(96, "procedural training rooms", minimum=0)
     frames_per_room: int = setting(12, "frames rendered along each room's camera loop", minimum=2)
@@ -23,7 +23,12 @@ class DepthTrainConfig:
     variants: int = setting(
         2, "encoded variants of each frame: the frame, then flipped and photometrically jittered ones", minimum=1
     )
-    decoder_width: int = setting(128, "channels of the decoder's layers", minimum=8)
+    network: str = setting(
+        "decoder", "what learns depth: a decoder on the frozen encoder's features, or a network that sees the image",
+        choices=("decoder", "image"),
+    )
+    decoder_width: int = setting(128, "channels of the decoder's layers (--network image: of its top-down path)",
+                                 minimum=8)
     steps: int = setting(4000, "optimisation steps; the learning rate decays linearly to 0 at this step", minimum=1)
     batch_size: int = setting(16, "frames per step", minimum=1)
     lr: float = setting(1e-3, "peak learning rate", above=0)

@@ -1,8 +1,9 @@
-"""The depth network as a file and as a predictor: the shipped encoder (frozen) and a depth
-decoder, run on the image resized to INPUT_HEIGHT whatever resolution mapping uses.
+"""The depth network as a file and as a predictor, run on the image resized to INPUT_HEIGHT
+whatever resolution mapping uses. Two kinds: a depth decoder on the shipped encoder's features
+(frozen; the shipped one), or a network that sees the image itself (`ImageDepthNet`).
 
-A depth network file holds the decoder's fp16 weights, its width, and the digest of the
-encoder it was trained on; it is refused with any other encoder.
+A depth network file holds the network's fp16 weights, its kind and width, and for a decoder
+the digest of the encoder it was trained on; a decoder is refused with any other encoder.
 """
 
 from __future__ import annotations
@@ -21,29 +22,40 @@ from scrpriors.geometry import Intrinsics
 from scrpriors.nets.depth_decoder import DepthDecoder, metric_depth_and_scale
 from scrpriors.nets.encoder import SHIPPED, for_inference, load_encoder
 from scrpriors.nets.features_contract import OUTPUT_STRIDE
+from scrpriors.nets.image_depth_net import ImageDepthNet
 from scrpriors.nets.image_input import crop_to_stride, normalise, resize_to_short_side, to_gray
 from scrpriors.runtime import inference_context
 
 INPUT_WIDTH, INPUT_HEIGHT = 320, 240
 """The network's training image size; at prediction the shorter side is resized to INPUT_HEIGHT."""
-FILE_FORMAT = 2
+FILE_FORMAT = 3
+READABLE_FORMATS = (2, 3)
+"""Format 2 files (the shipped network) hold a decoder and no kind."""
 SHIPPED_DEPTH = Path(__file__).resolve().parents[1] / "weights" / "depth.pt"
 """The depth network that ships in the package, loaded by the name 'scrpriors'."""
+KINDS = {"decoder": DepthDecoder, "image": ImageDepthNet}
+"""What a depth network is: a decoder on the frozen encoder's features, or a network on the image."""
 
 
-def save_depth_network(path: Path, decoder: DepthDecoder, encoder_sha256: str) -> Path:
+def kind_of(network: nn.Module) -> str:
+    return next(kind for kind, cls in KINDS.items() if isinstance(network, cls))
+
+
+def save_depth_network(path: Path, network: DepthDecoder | ImageDepthNet, encoder_sha256: str | None) -> Path:
+    """`encoder_sha256`: digest of the encoder a decoder was trained on (None for an image network)."""
     payload = {
         "format": FILE_FORMAT,
         "what": "scrpriors depth network",
-        "decoder": {name: tensor.detach().cpu().half() for name, tensor in decoder.state_dict().items()},
-        "width": decoder.width,
+        "kind": kind_of(network),
+        "weights": {name: tensor.detach().cpu().half() for name, tensor in network.state_dict().items()},
+        "width": network.width,
         "encoder_sha256": encoder_sha256,
     }
     return write_atomically(path, lambda tmp: torch.save(payload, tmp))
 
 
-def _read_decoder(path: Path) -> tuple[DepthDecoder, str]:
-    """The decoder in `path` and the digest of its encoder; a clear error naming the file otherwise."""
+def _read_network(path: Path) -> tuple[DepthDecoder | ImageDepthNet, str | None]:
+    """The network in `path` and, for a decoder, the digest of its encoder; a clear error naming the file otherwise."""
     expected = "expected a depth network written by `scrpriors train-depth-network` (OUT/depth.pt)"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: depth network not found; pass 'scrpriors' (the shipped one) or {expected}")
@@ -53,11 +65,16 @@ def _read_decoder(path: Path) -> tuple[DepthDecoder, str]:
         raise ValueError(f"{path}: not a torch file ({type(error).__name__}); {expected}") from error
     if not isinstance(payload, dict) or payload.get("what") != "scrpriors depth network":
         raise ValueError(f"{path}: not a depth network (an encoder or a map?); {expected}")
-    if payload.get("format") != FILE_FORMAT:
-        raise ValueError(f"{path}: depth network format {payload.get('format')}, this version reads {FILE_FORMAT}")
-    decoder = DepthDecoder(int(payload["width"]))
-    decoder.load_state_dict({name: tensor.float() for name, tensor in payload["decoder"].items()})
-    return decoder.eval(), str(payload["encoder_sha256"])
+    if payload.get("format") not in READABLE_FORMATS:
+        raise ValueError(f"{path}: depth network format {payload.get('format')}, this version reads "
+                         f"{', '.join(map(str, READABLE_FORMATS))}")
+    kind = payload.get("kind", "decoder")
+    if kind not in KINDS:
+        raise ValueError(f"{path}: depth network of unknown kind {kind!r}; this version reads {', '.join(KINDS)}")
+    network = KINDS[kind](int(payload["width"]))
+    weights = payload["weights"] if "weights" in payload else payload["decoder"]
+    network.load_state_dict({name: tensor.float() for name, tensor in weights.items()})
+    return network.eval(), payload["encoder_sha256"]
 
 
 @dataclass(frozen=True)
@@ -74,21 +91,23 @@ class DepthNetwork:
     file_stamp: list | None
     """[path, size, modification time] of the file it was read from, for resume fingerprints."""
 
-    def __init__(self, encoder: nn.Module, decoder: DepthDecoder, device: torch.device,
+    def __init__(self, network: DepthDecoder | ImageDepthNet, encoder: nn.Module | None, device: torch.device,
                  file_stamp: list | None = None) -> None:
+        """`encoder`: the frozen encoder a decoder reads (None for an image network)."""
         self.device = device
         self.file_stamp = file_stamp
-        self.encoder = for_inference(encoder, device)
-        self.decoder = decoder.to(device).eval()
+        self.encoder = None if encoder is None else for_inference(encoder, device)
+        self.network = network.to(device).eval()
 
     def predict_grid(self, rgb_hw3: np.ndarray, intrinsics: Intrinsics) -> tuple[torch.Tensor, torch.Tensor, float]:
         """(h, w) depth and scale at the network's stride-8 cells, and the input's resize factor."""
         gray, resized = resize_to_short_side(to_gray(rgb_hw3), intrinsics, INPUT_HEIGHT)
         gray = crop_to_stride(gray)
         focal = torch.tensor([resized.fx], device=self.device)
+        image = normalise(gray).to(self.device, memory_format=torch.channels_last)
         with inference_context(self.device):
-            features = self.encoder(normalise(gray).to(self.device, memory_format=torch.channels_last))
-            output = self.decoder(features.float(), focal)
+            inputs = image if self.encoder is None else self.encoder(image)
+            output = self.network(inputs.float(), focal)
         depth, _, scale = metric_depth_and_scale(output.float(), focal)
         return depth[0], scale[0], resized.fx / intrinsics.fx
 
@@ -130,16 +149,19 @@ def append_network_maps(depth: np.ndarray | None, network_hw2: np.ndarray | None
 
 
 def load_depth_network(source: str | Path, device: torch.device) -> DepthNetwork:
-    """The depth network `source` ('scrpriors' for the shipped one, or a file) on the shipped
-    encoder, whichever encoder a map uses; refused when it was trained on other encoder weights."""
+    """The depth network `source` ('scrpriors' for the shipped one, or a file); a decoder runs on
+    the shipped encoder, whichever encoder a map uses, and is refused when it was trained on other
+    encoder weights."""
     path = SHIPPED_DEPTH if str(source) == SHIPPED else Path(source)
-    decoder, trained_on = _read_decoder(path)
-    encoder, identity = load_encoder(SHIPPED)
-    if identity.sha256 != trained_on:
-        raise ValueError(
-            f"{path}: this depth network was trained on other encoder weights (digest {trained_on[:12]}) than the "
-            f"shipped encoder ({identity.sha256[:12]}); train one for these weights with "
-            "`scrpriors train-depth-network`"
-        )
+    network, trained_on = _read_network(path)
+    encoder = None
+    if isinstance(network, DepthDecoder):
+        encoder, identity = load_encoder(SHIPPED)
+        if identity.sha256 != trained_on:
+            raise ValueError(
+                f"{path}: this depth network was trained on other encoder weights (digest {str(trained_on)[:12]}) "
+                f"than the shipped encoder ({identity.sha256[:12]}); train one for these weights with "
+                "`scrpriors train-depth-network`"
+            )
     stat = path.stat()
-    return DepthNetwork(encoder, decoder, device, [str(path), stat.st_size, stat.st_mtime_ns])
+    return DepthNetwork(network, encoder, device, [str(path), stat.st_size, stat.st_mtime_ns])

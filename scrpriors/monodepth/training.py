@@ -1,9 +1,11 @@
-"""`train-depth-network`: the depth decoder trained on the frozen encoder's features of
-procedural rooms (exact metric depth) and any real RGB-D scans, resumable.
+"""`train-depth-network`: the depth network trained on procedural rooms (exact metric depth)
+and any real RGB-D scans, resumable; a decoder on the frozen encoder's features (the default)
+or a network that sees the image (`--network image`).
 
-The encoder is frozen, so every training view is encoded once, in `variants` versions (the
-frame, then flipped and photometrically jittered copies), and the decoder trains on the
-cached feature maps: a step costs the decoder only.
+Every training view is prepared once, in `variants` versions (the frame, then flipped and
+photometrically jittered copies): for a decoder, the encoder is frozen, so the views are
+encoded once and a step costs the decoder only; for an image network, the normalised images
+are kept.
 """
 
 from __future__ import annotations
@@ -19,12 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
 from scrpriors.atomic import write_atomically, write_text_atomically
 from scrpriors.data.loader import SEVEN_SCENES_LAYOUTS, detect_layout
 from scrpriors.monodepth.config import DepthTrainConfig
-from scrpriors.monodepth.network import save_depth_network
-from scrpriors.nets.depth_decoder import DepthDecoder, depth_loss, metric_depth_and_scale
+from scrpriors.monodepth.network import KINDS, save_depth_network
+from scrpriors.nets.depth_decoder import depth_loss, metric_depth_and_scale
 from scrpriors.nets.encoder import SHIPPED, for_inference, load_encoder
 from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.image_input import normalise
@@ -40,7 +43,7 @@ from scrpriors.training_precision import loss_scaler, training_autocast
 logger = logging.getLogger(__name__)
 
 DATA_SETTINGS = ("rooms", "frames_per_room", "first_seed", "validation_rooms", "scenes", "scene_frames", "variants",
-                 "min_focal_ratio", "max_focal_ratio", "decoder_width")
+                 "min_focal_ratio", "max_focal_ratio", "network", "decoder_width")
 """Settings that define the data and the network; a run resumes only with the same values."""
 JITTER = {"gain": (0.6, 1.4), "contrast": (0.7, 1.3), "gamma": (0.7, 1.4)}
 """Ranges of the photometric jitter of the encoded variants after the first: lighting the
@@ -50,7 +53,7 @@ renderer does not vary."""
 @dataclass
 class EncodedViews:
     features_nchw: torch.Tensor
-    """(N, 512, h, w) fp16 encoder features."""
+    """(N, 512, h, w) fp16 encoder features, or for an image network (N, 1, H, W) fp16 normalised images."""
     depth_nhw: torch.Tensor
     """(N, h, w) true depth at the cells' pixels, metres, 0 = none."""
     focal_n: torch.Tensor
@@ -77,7 +80,8 @@ def _jittered(gray_hw: np.ndarray, depth_hw: np.ndarray, rng: np.random.Generato
 
 def encode_views(scenes: list[SceneViews], encoder, variants: int, device: torch.device, seed: int,
                  desc: str) -> EncodedViews:
-    """Every view of `scenes` encoded in `variants` versions (the first unchanged)."""
+    """Every view of `scenes` encoded in `variants` versions (the first unchanged); `encoder`
+    None keeps the normalised images (an image network's input)."""
     rng = np.random.default_rng(seed)
     features, depths, focals = [], [], []
     total = sum(len(scene.gray) for scene in scenes) * variants
@@ -92,7 +96,8 @@ def encode_views(scenes: list[SceneViews], encoder, variants: int, device: torch
                         gray = gray.astype(np.float32) / 255.0
                     else:
                         gray, depth = _jittered(gray, depth, rng)
-                    feature_map = encoder(normalise(gray).to(device, memory_format=torch.channels_last))[0]
+                    image = normalise(gray).to(device, memory_format=torch.channels_last)
+                    feature_map = (image if encoder is None else encoder(image))[0]
                     features.append(feature_map.half().cpu())
                     depths.append(torch.from_numpy(depth[centre::OUTPUT_STRIDE, centre::OUTPUT_STRIDE].copy()))
                     focals.append(float(scene.intrinsics_f4[frame, 0]))
@@ -101,10 +106,11 @@ def encode_views(scenes: list[SceneViews], encoder, variants: int, device: torch
     return EncodedViews(torch.stack(features), torch.stack(depths), torch.tensor(focals, dtype=torch.float32))
 
 
-def _encoded(folder: Path, scenes: list[SceneViews], encoder, encoder_sha256: str, variants: int,
+def _encoded(folder: Path, scenes: list[SceneViews], encoder, encoder_sha256: str | None, variants: int,
              device: torch.device, seed: int) -> EncodedViews:
-    """The scenes' encoded views, encoded once and kept in `folder` for a resumed run."""
-    key = repr(([s.name for s in scenes], [len(s.gray) for s in scenes], variants, seed, encoder_sha256))
+    """The scenes' encoded views (images for an image network: `encoder` None), encoded once and
+    kept in `folder` for a resumed run."""
+    key = repr(([s.name for s in scenes], [len(s.gray) for s in scenes], variants, seed, encoder_sha256 or "images"))
     path = folder / f"encoded-{hashlib.sha256(key.encode()).hexdigest()[:12]}.pt"
     if path.is_file():
         return EncodedViews(**torch.load(path, map_location="cpu", weights_only=True))
@@ -113,14 +119,14 @@ def _encoded(folder: Path, scenes: list[SceneViews], encoder, encoder_sha256: st
     return views
 
 
-def depth_errors(decoder: DepthDecoder, views: EncodedViews, device: torch.device) -> dict[str, float]:
+def depth_errors(network: nn.Module, views: EncodedViews, device: torch.device) -> dict[str, float]:
     """Abs Rel of the metric depth and after per-image median scaling, and delta < 1.25, at the cells."""
     metric, scaled, within = [], [], []
-    decoder.eval()
+    network.eval()
     with torch.no_grad():
         for start in range(0, len(views.focal_n), 16):
             rows = slice(start, start + 16)
-            output = decoder(views.features_nchw[rows].to(device).float(), views.focal_n[rows].to(device))
+            output = network(views.features_nchw[rows].to(device).float(), views.focal_n[rows].to(device))
             depth, _, _ = metric_depth_and_scale(output, views.focal_n[rows].to(device))
             for predicted, truth in zip(depth.cpu(), views.depth_nhw[rows], strict=True):
                 valid = truth > 0
@@ -131,18 +137,18 @@ def depth_errors(decoder: DepthDecoder, views: EncodedViews, device: torch.devic
                 median_scaled = p * (t.median() / p.median())
                 scaled.append(((median_scaled - t).abs() / t).mean())
                 within.append((torch.maximum(p / t, t / p) < 1.25).double().mean())
-    decoder.train()
+    network.train()
     return {"abs_rel": float(torch.stack(metric).mean()), "abs_rel_median_scaled": float(torch.stack(scaled).mean()),
             "delta1": float(torch.stack(within).mean())}
 
 
 class _Run:
-    """Decoder, optimizer and history, saved and restored together."""
+    """Network, optimizer and history, saved and restored together."""
 
     def __init__(self, config: DepthTrainConfig, device: torch.device) -> None:
         torch.manual_seed(config.seed)
-        self.decoder = DepthDecoder(config.decoder_width).to(device)
-        self.optimizer = torch.optim.AdamW(self.decoder.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        self.network = KINDS[config.network](config.decoder_width).to(device)
+        self.optimizer = torch.optim.AdamW(self.network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
         self.scaler = loss_scaler(device)
         self.step = 0
         self.seconds = 0.0
@@ -150,7 +156,7 @@ class _Run:
         self.sessions: list[dict] = []
 
     def state(self, config: DepthTrainConfig) -> dict:
-        return {"decoder": self.decoder.state_dict(), "optimizer": self.optimizer.state_dict(),
+        return {"network": self.network.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "scaler": self.scaler.state_dict(), "step": self.step,
                 "seconds": self.seconds, "history": self.history, "sessions": self.sessions,
                 "data": {name: plain_setting(getattr(config, name)) for name in DATA_SETTINGS}, **torch_rng_state()}
@@ -162,7 +168,7 @@ class _Run:
                 f"{path}: written by a run with other {', '.join('--' + n.replace('_', '-') for n in changed)}; "
                 "resume with the same settings or choose a new --out"
             )
-        self.decoder.load_state_dict(state["decoder"])
+        self.network.load_state_dict(state["network"])
         self.optimizer.load_state_dict(state["optimizer"])
         if self.scaler.is_enabled() and state.get("scaler"):
             self.scaler.load_state_dict(state["scaler"])
@@ -171,10 +177,11 @@ class _Run:
         restore_torch_rng(state)
 
 
-def _record(run: _Run, config: DepthTrainConfig, scans: list[SceneViews], encoder_sha256: str) -> dict:
+def _record(run: _Run, config: DepthTrainConfig, scans: list[SceneViews], encoder_sha256: str | None) -> dict:
     layouts = [detect_layout(Path(scan.name)) for scan in scans]
+    what = {"decoder": "a depth decoder on the shipped encoder", "image": "a network on the gray image"}[config.network]
     return {
-        "what": "scrpriors depth network: a depth decoder on the shipped encoder (metric depth and Laplace scale)",
+        "what": f"scrpriors depth network: {what} (metric depth and Laplace scale)",
         "command": run.sessions[-1]["command"] if run.sessions else None,
         "steps": run.step,
         "wall_time_hours": round(run.seconds / 3600, 3),
@@ -226,19 +233,21 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
     if checkpoint.is_file():
         run.restore(torch.load(checkpoint, map_location="cpu", weights_only=True), config, checkpoint)
         logger.info("resuming from step %d of %d (%s)", run.step, config.steps, checkpoint)
-    encoder, identity = load_encoder(SHIPPED)
-    encoder = for_inference(encoder, device)
+    encoder, encoder_sha256 = None, None
+    if config.network == "decoder":
+        encoder, identity = load_encoder(SHIPPED)
+        encoder, encoder_sha256 = for_inference(encoder, device), identity.sha256
     seeds = list(range(config.first_seed, config.first_seed + config.rooms))
     held_out_seeds = list(range(seeds[-1] + 1 if seeds else config.first_seed,
                                 (seeds[-1] + 1 if seeds else config.first_seed) + config.validation_rooms))
     rooms = load_rooms(out / "views", seeds, config)
     scans = read_scans(scan_frames, out / "views", config)
-    training = _encoded(out / "views", rooms + scans, encoder, identity.sha256, config.variants, device, config.seed)
+    training = _encoded(out / "views", rooms + scans, encoder, encoder_sha256, config.variants, device, config.seed)
     held_out_rooms = load_rooms(out / "views", held_out_seeds, config)
-    held_out = _encoded(out / "views", held_out_rooms, encoder, identity.sha256, 1, device, 0)
+    held_out = _encoded(out / "views", held_out_rooms, encoder, encoder_sha256, 1, device, 0)
     del encoder
     if not run.history and held_out_seeds:
-        run.history.append({"step": 0, **depth_errors(run.decoder, held_out, device)})
+        run.history.append({"step": 0, **depth_errors(run.network, held_out, device)})
     run.sessions.append(_new_session(run, config, device, arguments))
     clock = RunClock(run.seconds, config.checkpoint_minutes, config.max_minutes)
     generator = torch.Generator().manual_seed(config.seed * 7919 + run.step)
@@ -248,19 +257,19 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
         run.sessions[-1]["to_step"] = run.step
         run.sessions[-1]["wall_time_hours"] = round((run.seconds - clock.seconds_before) / 3600, 3)
         write_atomically(checkpoint, lambda path: torch.save(run.state(config), path))
-        save_depth_network(out / "depth.pt", run.decoder, identity.sha256)
-        write_text_atomically(out / "depth.json", json.dumps(_record(run, config, scans, identity.sha256), indent=2)
+        save_depth_network(out / "depth.pt", run.network, encoder_sha256)
+        write_text_atomically(out / "depth.json", json.dumps(_record(run, config, scans, encoder_sha256), indent=2)
                               + "\n")
 
     bar = progress(config.steps, "depth network", "step", initial=run.step, leave=True)
-    run.decoder.train()
+    run.network.train()
     while run.step < config.steps:
         factor = warmup_then_linear_decay(run.step, config.warmup_steps, config.steps)
         for group in run.optimizer.param_groups:
             group["lr"] = config.lr * factor
         features, focal, truth = _batch(training, config.batch_size, generator, device)
         with training_autocast(device):
-            output = run.decoder(features, focal)
+            output = run.network(features, focal)
         loss = depth_loss(output.float(), focal, truth)
         check_finite(loss.item(), run.step, "depth-network training", "a lower --lr or another --seed")
         run.optimizer.zero_grad(set_to_none=True)
@@ -272,7 +281,7 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
         if run.step % 50 == 0:
             bar.set_postfix(loss=f"{loss.item():.3f}")
         if held_out_seeds and (run.step % config.validate_every == 0 or run.step == config.steps):
-            run.history.append({"step": run.step, "loss": loss.item(), **depth_errors(run.decoder, held_out, device)})
+            run.history.append({"step": run.step, "loss": loss.item(), **depth_errors(run.network, held_out, device)})
             logger.info("validation %s", run.history[-1])
         if clock.checkpoint_due() or clock.out_of_time() or run.step == config.steps:
             save()
