@@ -321,7 +321,8 @@ def _add_train_depth_network(commands: argparse._SubParsersAction) -> None:
         help="train the monocular depth network (metric depth and uncertainty) on procedural rooms and RGB-D scans",
         description="Render procedural rooms and read any real RGB-D scans given with --scenes (cached in "
         "OUT/views/), encode every view with the shipped encoder (frozen) once, and train a depth decoder on "
-        "those features: metric depth for a canonical camera (an L1 loss on log depth) and a Laplace "
+        "those features (--network image: a network on the gray image itself, trained from scratch): metric "
+        "depth for a canonical camera (an L1 loss on log depth) and a Laplace "
         "scale (the likelihood of that error). Writes OUT/checkpoint.pt, the network OUT/depth.pt (for "
         "--depth-network) and its record OUT/depth.json at every checkpoint; running the same command again "
         "resumes.",
