@@ -62,11 +62,11 @@ class ImageDepthNet(nn.Module):
 
     def forward(self, gray_b1hw: torch.Tensor, focal_px_b: torch.Tensor) -> torch.Tensor:
         """`focal_px_b`: focal length of each input image in its pixels."""
-        x, stride8_up = gray_b1hw, []
+        x, level_outputs = gray_b1hw, []
         for level in self.levels:
             x = level(x)
-            stride8_up.append(x)
-        stride8_up = stride8_up[2:]
+            level_outputs.append(x)
+        stride8_up = level_outputs[2:]
         context = F.relu(self.global_context(x.mean(dim=(2, 3))))[:, :, None, None]
         top = self.lateral[-1](stride8_up[-1]) + context
         top = F.relu(self.smooth[-1](top))
