@@ -146,10 +146,7 @@ def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str) -> di
     model, names = run_pycolmap([f.image_path for f in scene.frames], k, out, refine_focal,
                                 exhaustive=matching == "exhaustive")
     minutes = (time.perf_counter() - start) / 60
-    count = len(scene.frames)
-    world_to_cam_n44, registered_n, focal = np.tile(np.eye(4), (count, 1, 1)), np.zeros(count, bool), k.fx
-    if model is not None:
-        world_to_cam_n44, registered_n, focal = poses_of_model(model, names, count, 1.0)
+    world_to_cam_n44, registered_n, focal = poses_of_model(model, names, len(scene.frames), 1.0, k.fx)
     entries = [
         PoseEntry(f.name, np.linalg.inv(world_to_cam_n44[i]), focal, int(registered_n[i]))
         for i, f in enumerate(scene.frames)

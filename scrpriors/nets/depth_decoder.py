@@ -32,6 +32,16 @@ def _conv(channels_in: int, channels_out: int, stride: int = 1) -> nn.Conv2d:
     return nn.Conv2d(channels_in, channels_out, 3, stride, 1)
 
 
+def depth_and_scale_output(width: int) -> nn.Conv2d:
+    """The 1x1 layer that ends a depth network: log canonical depth and log relative scale,
+    starting at INITIAL_DEPTH_M and a 20 % scale everywhere (its weights start at zero)."""
+    out = nn.Conv2d(width, 2, 1)
+    nn.init.zeros_(out.weight)
+    with torch.no_grad():
+        out.bias.copy_(torch.tensor([math.log(INITIAL_DEPTH_M), math.log(0.2)]))
+    return out
+
+
 class DepthDecoder(nn.Module):
     """(B, 512, h, w) features -> (B, 2, h, w): log canonical depth, log relative scale."""
 
@@ -47,10 +57,7 @@ class DepthDecoder(nn.Module):
         self.middle = _conv(width, width)
         self.fuse1 = _conv(width, width)
         self.fuse0 = _conv(width, width)
-        self.out = nn.Conv2d(width, 2, 1)
-        nn.init.zeros_(self.out.weight)
-        with torch.no_grad():
-            self.out.bias.copy_(torch.tensor([math.log(INITIAL_DEPTH_M), math.log(0.2)]))
+        self.out = depth_and_scale_output(width)
 
     def forward(self, features_bchw: torch.Tensor, focal_px_b: torch.Tensor) -> torch.Tensor:
         """`focal_px_b`: focal length of each input image in its pixels."""

@@ -12,13 +12,11 @@ and file handling are shared.
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from scrpriors.nets.depth_decoder import INITIAL_DEPTH_M, cell_rays_b2hw
+from scrpriors.nets.depth_decoder import cell_rays_b2hw, depth_and_scale_output
 
 LEVEL_CHANNELS = (32, 64, 96, 128, 160)
 """Channels at strides 2, 4, 8, 16 and 32."""
@@ -55,10 +53,7 @@ class ImageDepthNet(nn.Module):
         self.smooth = nn.ModuleList(_conv_bn(width, width) for _ in LEVEL_CHANNELS[2:])
         self.rays = nn.Conv2d(2, width, 1)
         self.head = _conv_bn(width, width)
-        self.out = nn.Conv2d(width, 2, 1)
-        nn.init.zeros_(self.out.weight)
-        with torch.no_grad():
-            self.out.bias.copy_(torch.tensor([math.log(INITIAL_DEPTH_M), math.log(0.2)]))
+        self.out = depth_and_scale_output(width)
 
     def forward(self, gray_b1hw: torch.Tensor, focal_px_b: torch.Tensor) -> torch.Tensor:
         """`focal_px_b`: focal length of each input image in its pixels."""

@@ -106,11 +106,15 @@ def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, 
     return model, names
 
 
-def poses_of_model(model, names: dict[str, int], count: int, scale: float) -> tuple[np.ndarray, np.ndarray, float]:
+def poses_of_model(model, names: dict[str, int], count: int, scale: float,
+                   focal_without_model: float) -> tuple[np.ndarray, np.ndarray, float]:
     """(count, 4, 4) world-to-camera poses of the model's images with translations times `scale`
-    (identity for the others), (count,) bool registered, and the model's focal length."""
+    (identity for the others), (count,) bool registered, and the model's focal length
+    (`focal_without_model` when `model` is None: nothing registered)."""
     world_to_cam = np.tile(np.eye(4), (count, 1, 1))
     registered = np.zeros(count, bool)
+    if model is None:
+        return world_to_cam, registered, focal_without_model
     for image in model.images.values():
         index = names[image.name]
         world_to_cam[index, :3] = image.cam_from_world().matrix()
@@ -127,9 +131,9 @@ def colmap_start(inputs: ReconstructionInput, folder: Path, refine_focal: bool,
                                 exhaustive=len(inputs) <= EXHAUSTIVE_UP_TO)
     if model is None:
         logger.warning("COLMAP registered no image; the rounds start from nothing")
-        return ColmapStart(np.tile(np.eye(4), (len(inputs), 1, 1)), np.zeros(len(inputs), bool), k.fx)
+        return ColmapStart(*poses_of_model(None, names, len(inputs), 1.0, k.fx))
     scale = _metric_scale(model, names, inputs, depth_network, fallback_depth_m)
-    world_to_cam, registered, focal = poses_of_model(model, names, len(inputs), scale)
+    world_to_cam, registered, focal = poses_of_model(model, names, len(inputs), scale, k.fx)
     logger.info("COLMAP registered %d of %d images, focal %.1f px; scaled x%.3f to metric", registered.sum(),
                 len(inputs), focal, scale)
     return ColmapStart(world_to_cam, registered, focal)
