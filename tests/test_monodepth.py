@@ -45,8 +45,9 @@ def test_training_lowers_the_depth_error_of_its_views(trained):
 
 def test_an_image_network_trains_and_predicts_without_the_encoder(tmp_path):
     out = tmp_path / "image"
-    config = DepthTrainConfig(**{**TINY, "rooms": 4, "validation_rooms": 1}, network="image", steps=120)
-    train_depth_network(out, config, torch.device("cpu"))
+    settings = {**TINY, "rooms": 4, "validation_rooms": 1, "network": "image", "steps": 120}
+    options = [item for name, value in settings.items() for item in (f"--{name.replace('_', '-')}", str(value))]
+    assert main(["train-depth-network", "--out", str(out), *options]) == 0
     record = json.loads((out / "depth.json").read_text())
     assert "gray image" in record["what"] and record["validation"]["step"] == 120
     views = EncodedViews(**torch.load(max(out.glob("views/encoded-*.pt"), key=lambda p: p.stat().st_size),
