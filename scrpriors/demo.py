@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from scrpriors.atomic import write_text_atomically
 from scrpriors.data import Scene, load_scene
@@ -18,7 +19,7 @@ from scrpriors.eval.depth_evaluation import evaluate_depth
 from scrpriors.eval.metrics import THRESHOLDS, threshold_label
 from scrpriors.eval.scene_coordinates import camera_depth, measured_coordinates
 from scrpriors.localize.localizer import LocalizationResult, LocalizeConfig, ScenePredictor, localize_scene
-from scrpriors.mapping.config import config_from_preset
+from scrpriors.mapping.config import config_from_preset, default_preset
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.mapping.trainer import map_scene
 from scrpriors.monodepth.network import load_depth_network
@@ -35,8 +36,15 @@ DEMO_SCENE = SynthConfig(width=640, height=480, layout="rectangle", gaze="inward
 walls at 320x240 was not fitted by a map within the demo's time (docs/results.md)."""
 
 
+PRESETS = ("cpu", "cpu-fp32")
+"""The mapping presets the demo is measured with (docs/results.md, "The demo")."""
+
+ITERATIONS = {"cpu": 2500, "cpu-fp32": 1000}
+"""Mapping iterations per map by preset: in fp32 on 2 AVX2 cores 2,500 would take the demo
+past 40 minutes; 1,000 keeps it near 20 (docs/results.md, "The demo")."""
+
 MAPPING_BATCH = config_from_preset("cpu").batch_size
-"""Features per mapping iteration of the `cpu` preset the demo maps with."""
+"""Features per mapping iteration of the `cpu` preset, and of `cpu-fp32`, which keeps its batch."""
 
 
 @dataclass(frozen=True)
@@ -53,13 +61,29 @@ class DemoConfig:
         "prior of the second map (the first has none); RGB-D priors use the rendered depth",
         choices=tuple(p for p in PRIORS if p != "none"),
     )
-    iterations: int = setting(2500, "mapping iterations per map", minimum=1)
+    preset: str | None = setting(
+        None,
+        "mapping preset; default: cpu-fp32 on a CPU without bf16 in hardware and no GPU (as `map` chooses), "
+        "else cpu",
+        choices=PRESETS,
+    )
+    iterations: int | None = setting(
+        None, "mapping iterations per map; default: 2500 with the cpu preset, 1000 with cpu-fp32", minimum=1
+    )
     buffer_size: int = setting(
         256_000, "training buffer features per map (at least one mapping batch)", minimum=MAPPING_BATCH
     )
 
     def __post_init__(self) -> None:
         check_settings(self)
+
+
+def with_machine_defaults(config: DemoConfig) -> DemoConfig:
+    """`config` with the preset and iterations this machine gets where they were left to the default."""
+    preset = config.preset
+    if preset is None:
+        preset = "cpu-fp32" if default_preset(torch.cuda.is_available()) == "cpu-fp32" else "cpu"
+    return replace(config, preset=preset, iterations=config.iterations or ITERATIONS[preset])
 
 
 @dataclass
@@ -80,7 +104,7 @@ def _map_and_localize(
 ) -> MethodRun:
     map_path = out / "maps" / f"{prior}.map.pt"
     mapping_config = config_from_preset(
-        "cpu", prior=prior, iterations=config.iterations, buffer_size=config.buffer_size, seed=config.seed
+        config.preset, prior=prior, iterations=config.iterations, buffer_size=config.buffer_size, seed=config.seed
     )
     timing = map_path.with_suffix(".seconds.txt")
     if not map_path.exists():
@@ -113,7 +137,7 @@ def _summary(runs: list[MethodRun], scene_folder: Path, figure_names: list[str],
         "",
         f"A procedural room (seed {config.seed}, `{scene_folder.name}/scene.txt`) seen from few views: "
         f"{config.mapping_frames} mapping frames spread over one loop round it and {config.query_frames} query "
-        f"frames on another, at {DEMO_SCENE.width}x{DEMO_SCENE.height}, mapped with the `cpu` preset at "
+        f"frames on another, at {DEMO_SCENE.width}x{DEMO_SCENE.height}, mapped with the `{config.preset}` preset at "
         f"{config.iterations} iterations, relocalized with RANSAC + PnP at 10 px.",
         "",
         "| map | " + " | ".join(labels) + " | median cm / deg | mapping-frame depth Abs Rel / Sq Rel "
@@ -166,6 +190,7 @@ def run_demo(out: Path, config: DemoConfig) -> Path:
     """Write the demo's report folder; return the summary's path. Reuses the room and maps of
     an earlier run with the same settings."""
     out = check_output_folder(out, "the demo's report")
+    config = with_machine_defaults(config)
     _check_reusable(out, config)
     write_text_atomically(out / SETTINGS_FILE, json.dumps(asdict(config), indent=2) + "\n")
     scene_folder = out / "scene"

@@ -1,17 +1,22 @@
 import logging
 
+import pytest
+
+from scrpriors import demo
 from scrpriors.cli import main
+from scrpriors.demo import DemoConfig, with_machine_defaults
 
 
 def test_demo_writes_its_report(tmp_path, capsys, caplog):
     out = tmp_path / "demo"
     args = ["demo", "--out", str(out), "--mapping-frames", "2", "--query-frames", "2"]
-    args += ["--iterations", "5", "--buffer-size", "5120"]
+    args += ["--preset", "cpu-fp32", "--iterations", "5", "--buffer-size", "5120"]
     with caplog.at_level(logging.INFO):
         assert main(args) == 0
     printed = capsys.readouterr().out
     assert f"report written to {out / 'summary.md'}" in printed
     summary = (out / "summary.md").read_text()
+    assert "mapped with the `cpu-fp32` preset at 5 iterations" in summary
     assert "| no prior |" in summary and "| rgbd-laplace |" in summary
     assert "mapping-frame depth Abs Rel / Sq Rel" in summary and "query depth Abs Rel / Sq Rel" in summary
     for name in ("error_cdf.png", "trajectories.png", "point_clouds.png", "frame_depth.png"):
@@ -24,3 +29,20 @@ def test_demo_writes_its_report(tmp_path, capsys, caplog):
         assert main(args) == 0, "a second run reuses the scene and maps"
     again = " ".join(r.getMessage() for r in caplog.records)
     assert "rendering" not in again and "mapping 2 frames" not in again
+
+
+@pytest.mark.parametrize(
+    ("machine_default", "preset", "iterations"),
+    [("cpu-fp32", "cpu-fp32", 1000), ("cpu", "cpu", 2500), ("paper", "cpu", 2500)],
+)
+def test_the_demo_budget_follows_the_machine(monkeypatch, machine_default, preset, iterations):
+    monkeypatch.setattr(demo, "default_preset", lambda cuda_available: machine_default)
+    resolved = with_machine_defaults(DemoConfig())
+    assert (resolved.preset, resolved.iterations) == (preset, iterations)
+    chosen = with_machine_defaults(DemoConfig(preset="cpu", iterations=7))
+    assert (chosen.preset, chosen.iterations) == ("cpu", 7), "given settings are kept"
+
+
+def test_the_demo_refuses_a_preset_it_is_not_measured_with():
+    with pytest.raises(ValueError, match="--preset must be one of cpu, cpu-fp32"):
+        DemoConfig(preset="paper")
