@@ -13,7 +13,7 @@ from scrpriors.cli import main
 from scrpriors.data import DatasetError, load_scene
 from scrpriors.data.images import image_size, read_rgb
 from scrpriors.data.synthetic.generate import SynthConfig
-from scrpriors.demo import DemoConfig
+from scrpriors.demo import DemoConfig, with_machine_defaults
 from scrpriors.mapping.config import config_from_preset
 from scrpriors.mapping.trainer import map_scene
 from scrpriors.sfm.config import config_from_preset as reconstruct_config
@@ -155,7 +155,7 @@ def test_bad_options_and_paths_are_refused_before_any_work(args, message, tmp_pa
     zero_b = {"format": "scrpriors-depth-prior", "mu": 2.0, "b": 0, "num_depths": 10, "sources": ["x"]}
     (tmp_path / "zero_b.json").write_text(json.dumps(zero_b))
     (tmp_path / "old_demo").mkdir()
-    (tmp_path / "old_demo" / "settings.json").write_text(json.dumps(asdict(DemoConfig(seed=5))))
+    (tmp_path / "old_demo" / "settings.json").write_text(json.dumps(asdict(with_machine_defaults(DemoConfig(seed=5)))))
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     assert main([a.format(tmp=tmp_path, scene=scene) for a in args]) == 2
     assert message in capsys.readouterr().err
