@@ -36,12 +36,9 @@ DEMO_SCENE = SynthConfig(width=640, height=480, layout="rectangle", gaze="inward
 walls at 320x240 was not fitted by a map within the demo's time (docs/results.md)."""
 
 
-PRESETS = ("cpu", "cpu-fp32")
-"""The mapping presets the demo is measured with (docs/results.md, "The demo")."""
-
 ITERATIONS = {"cpu": 2500, "cpu-fp32": 1000}
-"""Mapping iterations per map by preset: in fp32 on 2 AVX2 cores 2,500 would take the demo
-past 40 minutes; 1,000 keeps it near 20 (docs/results.md, "The demo")."""
+"""Mapping iterations per map of each preset the demo is measured with: in fp32 on 2 AVX2 cores
+2,500 would take the demo past 40 minutes; 1,000 keeps it near 20 (docs/results.md, "The demo")."""
 
 MAPPING_BATCH = config_from_preset("cpu").batch_size
 """Features per mapping iteration of the `cpu` preset, and of `cpu-fp32`, which keeps its batch."""
@@ -65,7 +62,7 @@ class DemoConfig:
         None,
         "mapping preset; default: cpu-fp32 on a CPU without bf16 in hardware and no GPU (as `map` chooses), "
         "else cpu",
-        choices=PRESETS,
+        choices=tuple(ITERATIONS),
     )
     iterations: int | None = setting(
         None, "mapping iterations per map; default: 2500 with the cpu preset, 1000 with cpu-fp32", minimum=1
