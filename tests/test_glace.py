@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from scrpriors.cli import main
 from scrpriors.data import load_scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.global_features.descriptor import FILE, POOLED, GlobalDescriptor
@@ -400,6 +401,20 @@ def test_a_gated_ensemble_runs_only_the_heads_of_each_querys_nearest_images(room
         chosen = estimates[2 * index + head]
         assert query.inliers == chosen.inliers, "the gated pose is the chosen head's, as every head computes it"
         np.testing.assert_array_equal(query.cam_to_world, chosen.cam_to_world)
+
+
+def test_localize_takes_the_gates_options(room_ensemble, tmp_path, monkeypatch):
+    mapping, path = room_ensemble
+    means, _ = _record_heads_and_ransac(monkeypatch)
+    # 4 queries of the 2-head ensemble: the gate runs one head each (all 12 images vote), 0 runs both.
+    for gate_heads, heads_run in (("1", 4), ("0", 8)):
+        means.clear()
+        poses = tmp_path / f"gate-{gate_heads}.txt"
+        args = ["localize", str(path), str(mapping.root), "--frames", "every:3", "--gate-heads", gate_heads,
+                "--gate-neighbours", "20", "--poses-out", str(poses)]
+        assert main(args) == 0
+        assert len(poses.read_text().splitlines()) == 4
+        assert len(means) == heads_run, f"--gate-heads {gate_heads}: heads run over the 4 queries"
 
 
 def test_an_ensemble_map_from_before_the_gate_runs_every_head(room_ensemble, tmp_path, monkeypatch, caplog):
