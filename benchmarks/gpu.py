@@ -135,7 +135,7 @@ def main() -> None:
         reconstruct(prepare_input(every_5th), out, config)
         entries = read_poses_file(out / POSES_FILE)
         what = f"{len(every_5th)} images, preset {args.reconstruct_preset}"
-        registered = int(sum(is_registered(entry.confidence) for entry in entries))
+        registered = int(sum(is_registered(entry.confidence, held=entry.held) for entry in entries))
         if registered < 3:
             return what, f"{registered} registered: too few to align to the ground truth"
         evaluation = evaluate_poses(entries, every_5th)

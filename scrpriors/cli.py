@@ -209,8 +209,9 @@ def _add_evaluate_poses(commands: argparse._SubParsersAction) -> None:
         "evaluate-poses",
         help="score a reconstruction's poses against ground truth (registration, ATE, RPE)",
         description="Compare POSES (ACE0's poses_final.txt, or ACE's pose file) with the poses of GT_SCENE, "
-        "matched by image name. Registered: confidence above --min-confidence. The registered camera centres are "
-        "aligned to ground truth by a similarity fitted with RANSAC (3-camera minimal sets, inliers within "
+        "matched by image name. Registered: confidence above --min-confidence, or a pose that `reconstruct --init "
+        "colmap` held from COLMAP's start (named by the reconstruction.json beside POSES). The registered camera "
+        "centres are aligned to ground truth by a similarity fitted with RANSAC (3-camera minimal sets, inliers within "
         "--inlier-threshold, least squares on the inliers), so that a few wild cameras do not tilt it. Reports ATE "
         "RMSE, RPE RMSE between consecutive registered images, median errors, the percentage of all images within "
         "5cm/5deg and 10cm/10deg, and the focal error when the ground truth is calibrated.",
@@ -455,11 +456,14 @@ def _run_reconstruct(args: argparse.Namespace) -> None:
 
 def _run_evaluate_poses(args: argparse.Namespace) -> None:
     from scrpriors.eval.pose_evaluation import evaluate_poses, write_evaluation
-    from scrpriors.sfm.poses_file import read_poses_file
+    from scrpriors.sfm.poses_file import RECORD_FILE, read_poses_file
 
     if args.json:
         check_output_file(args.json, "the JSON figures")
     entries = read_poses_file(args.poses)
+    held = sum(e.held for e in entries)
+    if held:
+        print(f"{held} poses held from COLMAP's start count as registered ({args.poses.parent / RECORD_FILE})")
     evaluation = evaluate_poses(entries, _scene(args, args.truth), args.min_confidence, args.inlier_threshold)
     print(evaluation.table())
     if args.json:

@@ -378,6 +378,17 @@ def _record_heads_and_ransac(monkeypatch) -> tuple[list[torch.Tensor], list[Pose
     return means, estimates
 
 
+def test_a_mapping_frames_stored_descriptor_is_the_one_localize_computes_for_it(room_ensemble):
+    """Mapping stores each frame's pooled descriptor (a GLACE head's input, an ensemble's gate
+    rows); a query computes its own from its encoder features: the same image must give the
+    same descriptor, or the gate and a GLACE head see another image than mapping did."""
+    mapping, path = room_ensemble
+    predictor = ScenePredictor(path)
+    gate = predictor.scene_map.gate
+    computed_fd = torch.cat([gate.descriptor.from_features(predictor.features(f)[0]).cpu() for f in mapping.frames])
+    torch.testing.assert_close(computed_fd, gate.rows_fd, rtol=0, atol=2e-3)  # rows stored in fp16
+
+
 def test_a_gated_ensemble_runs_only_the_heads_of_each_querys_nearest_images(room_ensemble, monkeypatch):
     mapping, path = room_ensemble
     scene_map = load_map(path)

@@ -118,6 +118,28 @@ def test_registration_counts_confidence_above_the_threshold_and_failures_count_i
     assert result.ate_rmse_m < 1e-5 and result.focal_error_percent == pytest.approx(0.0)
 
 
+def test_poses_held_from_colmap_count_as_registered_whatever_their_confidence(tmp_path):
+    """`reconstruct --init colmap` names the images whose pose is COLMAP's in reconstruction.json
+    beside the pose file: registered by COLMAP, they count even with few inliers against the map."""
+    rng = np.random.default_rng(4)
+    truth = _trajectory(10, rng)
+    confidences = [5000] * 6 + [40] * 4
+    entries = [PoseEntry(f"img-{i:03d}.png", p, 525.0, c)
+               for i, (p, c) in enumerate(zip(truth, confidences, strict=True))]
+    path = write_poses_file(tmp_path / "poses_final.txt", entries)
+    (tmp_path / "reconstruction.json").write_text(json.dumps({"held_from_colmap": ["img-007.png", "img-008.png"]}))
+    read = read_poses_file(path)
+    assert [e.held for e in read] == [False] * 7 + [True, True, False]
+    assert evaluate_poses(read, _scene(truth)).registered == 8
+
+
+def test_a_broken_reconstruction_record_beside_the_poses_is_named(tmp_path):
+    path = write_poses_file(tmp_path / "poses_final.txt", [PoseEntry("img-000.png", np.eye(4), 525.0, 5000)])
+    (tmp_path / "reconstruction.json").write_text("{not json")
+    with pytest.raises(ValueError, match="reconstruction.json"):
+        read_poses_file(path)
+
+
 def test_unknown_image_names_are_refused():
     rng = np.random.default_rng(3)
     truth = _trajectory(5, rng)

@@ -3,6 +3,7 @@ outputs load elsewhere; on a rendered room an interrupted run resumes at the rou
 in, and bad input is refused before any work."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pycolmap
@@ -256,7 +257,13 @@ def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
     assert not np.allclose(written_n44[~held], np.eye(4)), "the other images are registered by RANSAC"
     record = json.loads((out / "reconstruction.json").read_text())
     assert record["held_from_colmap"] == [e.name for e in entries[:6]]
-    assert "6 poses held from COLMAP's start" in (out / "summary.md").read_text()
+    assert "6 poses held from COLMAP's start, registered by COLMAP" in (out / "summary.md").read_text()
+    # Registered by COLMAP whatever their count against a 300-iteration head: counted, exported, evaluated.
+    assert any(e.confidence <= 1000 for e in entries[:6]), "a 320x240 image has 1200 predictions at most"
+    assert [e.held for e in entries] == list(held) and record["registered"] >= 6
+    exported = {Path(f["file_path"]).name for f in json.loads((out / "transforms.json").read_text())["frames"]}
+    assert {Path(e.name).name for e in entries[:6]} <= exported
+    assert evaluate_poses(entries, scene).registered >= 6
 
 
 def test_init_colmap_from_uncalibrated_photos_ends_within_3_percent_of_the_true_focal(tmp_path):

@@ -1,7 +1,8 @@
 """`evaluate-poses`: a reconstruction's poses against ground truth, as the paper scores ACE0.
 
 Registered images are those with more than `min_confidence` inliers, by default the
-paper's 1000 (sfm.poses_file.PAPER_MIN_CONFIDENCE, the rule the exports of `reconstruct` use).
+paper's 1000, and those whose pose `reconstruct --init colmap` held from COLMAP's start
+(sfm.poses_file: the rule the exports of `reconstruct` use).
 Their camera centres are aligned to ground truth by a robust similarity (eval.alignment);
 then ATE is the RMSE of the aligned centres, RPE the RMSE of the relative motion between
 consecutive registered images (translation in metres, rotation in degrees), and the
@@ -111,7 +112,7 @@ def evaluate_poses(
             f"{len(unknown)} image(s) of the pose file are not in {truth.root}, e.g. {unknown[0]}; "
             "give the ground-truth scene the reconstruction was made from"
         )
-    registered = [e for e in entries if is_registered(e.confidence, min_confidence)]
+    registered = [e for e in entries if is_registered(e.confidence, min_confidence, e.held)]
     true_poses = [frames[e.name].cam_to_world for e in registered]
     similarity, inliers = align_registered([e.cam_to_world for e in registered], true_poses, inlier_threshold_m)
     aligned = [similarity.apply_pose(e.cam_to_world) for e in registered]

@@ -19,7 +19,13 @@ from scrpriors.nets.head import Head
 from scrpriors.sfm.config import ReconstructConfig
 from scrpriors.sfm.figures import rounds_plot, top_view
 from scrpriors.sfm.inputs import ReconstructionInput
-from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, is_registered, write_poses_file
+from scrpriors.sfm.poses_file import (
+    PAPER_MIN_CONFIDENCE,
+    RECORD_FILE,
+    PoseEntry,
+    is_registered,
+    write_poses_file,
+)
 from scrpriors.sfm.registration import Registration, with_focal_factor
 from scrpriors.sfm.rounds import RoundRecord
 
@@ -28,7 +34,8 @@ MAP_FILE = "map.pt"
 PLY_FILE = "point_cloud.ply"
 POINTS_PER_IMAGE = 1000
 """Most points of one image in the exported point cloud and COLMAP model."""
-REGISTERED_RULE = f"more than {PAPER_MIN_CONFIDENCE} inliers (10 px) against the final map, the paper's criterion"
+REGISTERED_RULE = (f"more than {PAPER_MIN_CONFIDENCE} inliers (10 px) against the final map, the paper's criterion, "
+                   "or a pose held from COLMAP's start (--init colmap)")
 
 
 def _subsample(count: int, rng: np.random.Generator) -> np.ndarray:
@@ -38,6 +45,7 @@ def _subsample(count: int, rng: np.random.Generator) -> np.ndarray:
 def _summary(
     inputs: ReconstructionInput,
     registered_n: np.ndarray,
+    inliers_n: np.ndarray,
     held_n: np.ndarray,
     focal: float,
     history: list[RoundRecord],
@@ -56,9 +64,10 @@ def _summary(
         "",
     ]
     if held_n.any():
-        lines += [f"{int(held_n.sum())} poses held from COLMAP's start ({int((held_n & registered_n).sum())} of them "
-                  "registered); the others were registered by RANSAC against the map. reconstruction.json "
-                  "names them (`held_from_colmap`).", ""]
+        covered = int((held_n & is_registered(inliers_n)).sum())
+        lines += [f"{int(held_n.sum())} poses held from COLMAP's start, registered by COLMAP ({covered} of them with "
+                  f"more than {PAPER_MIN_CONFIDENCE} inliers against the final map); the others were registered by "
+                  f"RANSAC against the map. {RECORD_FILE} names them (`held_from_colmap`).", ""]
     if registered_n.sum() <= 1:
         what = "No image registered" if registered_n.sum() == 0 else "Only one image registered"
         lines += [f"**{what}**: the poses file lists every image with its best pose and inlier count.", ""]
@@ -88,7 +97,7 @@ def write_outputs(
 ) -> None:
     """`held_n` (N,) bool: the images whose pose was held from COLMAP's start, not registered by RANSAC."""
     # Exported and counted: the paper's registered images, not the rounds' training selection.
-    registered_n = is_registered(registration.inliers_n)
+    registered_n = is_registered(registration.inliers_n, held=held_n)
     rng = np.random.default_rng(config.seed)
     entries, colmap_images, nerf_frames, clouds, colours = [], [], [], [], []
     for index, frame in enumerate(inputs.frames):
@@ -120,13 +129,14 @@ def write_outputs(
             top_view(staging / "top_view.png", centres, cloud_n3, colour_n3)
         rounds_plot(staging / "rounds.png", list(range(len(history))),
                     [100 * r.registered / len(inputs) for r in history], [r.focal for r in history])
+        focal = inputs.frames[0].intrinsics.fx * focal_factor
         write_text_atomically(staging / "summary.md",
-                              _summary(inputs, registered_n, held_n, inputs.frames[0].intrinsics.fx * focal_factor,
-                                       history, len(cloud_n3), config.registration_confidence))
-        write_text_atomically(staging / "reconstruction.json", json.dumps(
+                              _summary(inputs, registered_n, registration.inliers_n, held_n, focal, history,
+                                       len(cloud_n3), config.registration_confidence))
+        write_text_atomically(staging / RECORD_FILE, json.dumps(
             {"images": len(inputs), "registered": int(registered_n.sum()),
              "registered_min_inliers": PAPER_MIN_CONFIDENCE,
              "round_selection_min_inliers": config.registration_confidence,
-             "focal_px": inputs.frames[0].intrinsics.fx * focal_factor,
+             "focal_px": focal,
              "held_from_colmap": [inputs.frames[i].name for i in np.flatnonzero(held_n)],
              "rounds": [asdict(r) for r in history]}, indent=2) + "\n")

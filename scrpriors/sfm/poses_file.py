@@ -4,13 +4,17 @@ confidence an inlier count. ACE's relocalization files (11 fields) read as well.
 
 Which images of a pose file count as registered is decided here, once, for every reader of
 it (the exports of `reconstruct`, its summary, `evaluate-poses`): more than
-PAPER_MIN_CONFIDENCE inliers, the paper's criterion. The mapping rounds of `reconstruct`
-choose the images they train on with a threshold of their own (--registration-confidence);
-that is a selection for training, not this."""
+PAPER_MIN_CONFIDENCE inliers, the paper's criterion, or a pose held from COLMAP's start
+(`reconstruct --init colmap`): COLMAP registered that image, and its inlier count against the
+final map says how well the map covers it, not whether its pose is right. The file's format
+is ACE0's, so the held images are named beside it, in the reconstruction's RECORD_FILE. The
+mapping rounds of `reconstruct` choose the images they train on with a threshold of their own
+(--registration-confidence); that is a selection for training, not this."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +25,8 @@ from scrpriors.localize.pose_file import world_to_cam_fields
 
 PAPER_MIN_CONFIDENCE = 1000
 """Inliers (10 px) an image needs more than to count as registered (ACE0 and the paper)."""
+RECORD_FILE = "reconstruction.json"
+"""The reconstruction's record beside its pose file; its `held_from_colmap` names the held images."""
 
 
 @dataclass(frozen=True)
@@ -30,11 +36,15 @@ class PoseEntry:
     focal: float
     """nan where the file holds none (ACE's format)."""
     confidence: int
+    held: bool = False
+    """The pose is COLMAP's, held by `reconstruct --init colmap`: registered whatever its confidence."""
 
 
-def is_registered(confidence: np.ndarray | int, min_confidence: int = PAPER_MIN_CONFIDENCE) -> np.ndarray | bool:
-    """Whether a confidence (or an array of them) counts as registered: strictly above the threshold."""
-    return np.asarray(confidence) > min_confidence
+def is_registered(confidence: np.ndarray | int, min_confidence: int = PAPER_MIN_CONFIDENCE,
+                  held: np.ndarray | bool = False) -> np.ndarray | bool:
+    """Whether a confidence (or an array of them) counts as registered: strictly above the
+    threshold, or held from COLMAP's start."""
+    return (np.asarray(confidence) > min_confidence) | np.asarray(held, bool)
 
 
 def pose_entry_line(entry: PoseEntry) -> str:
@@ -72,4 +82,17 @@ def read_poses_file(path: Path) -> list[PoseEntry]:
         entries.append(
             PoseEntry(parts[0], cam_to_world_from_world_to_cam_fields(values[:7]), float(focal), int(values[-1]))
         )
-    return entries
+    held = _held_beside(path)
+    return [replace(e, held=True) if e.name in held else e for e in entries]
+
+
+def _held_beside(path: Path) -> set[str]:
+    """The images the reconstruction's record beside `path` names as held from COLMAP's start."""
+    record = path.parent / RECORD_FILE
+    if not record.is_file():
+        return set()
+    try:
+        return set(json.loads(record.read_text()).get("held_from_colmap", []))
+    except (json.JSONDecodeError, AttributeError, TypeError) as error:
+        raise ValueError(f"{record}: not a reconstruction record ({error}); move it away from {path.name} "
+                         "or write it again with `scrpriors reconstruct`") from error

@@ -352,8 +352,9 @@ def reconstruct(
     history = state.history + [final]
     write_outputs(out, inputs, registration, focal_factor, head, identity, config, history, state.held_n)
     work.remove()
-    registered = int(is_registered(registration.inliers_n).sum())
+    registered = int(is_registered(registration.inliers_n, held=state.held_n).sum())
     result = ReconstructionResult(out, len(inputs), registered, history, final.focal, seconds)
-    logger.info("%d of %d images registered (more than %d inliers); written to %s (%.0f s)", registered,
-                len(inputs), PAPER_MIN_CONFIDENCE, out, seconds)
+    held = " or held from COLMAP" if state.held_n.any() else ""
+    logger.info("%d of %d images registered (more than %d inliers%s); written to %s (%.0f s)", registered,
+                len(inputs), PAPER_MIN_CONFIDENCE, held, out, seconds)
     return result
