@@ -8,13 +8,14 @@ runs (other priors or encoders) are kept in OUT/results.json and printed with th
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
         [--encoder random:0 | dense-sift | FILE] [--iterations N] [--short-side PX] [--cycle-beta1]
         [--head glace [--global-features MAPPING.npy QUERY.npy]] [--head-width W] [--clusters N] [--seed S]
-        [--gate H [H ...]] [--gate-neighbours K]
+        [--gate H [H ...]]
 
 --clusters N maps an ensemble of N heads that share the preset's budget: each head gets
 1/N of the iterations and of the buffer, so that rows compare at the same mapping cost.
 --gate H ... localizes the ensemble once per value of `localize --gate-heads` (0: every head
-runs; H: at most H heads, those of the query's K nearest mapping images), a row each, so that
-accuracy, ms per query and heads run per query compare within one run on one map.
+runs; H: the heads of the H clusters nearest the query), a row each, so that accuracy, ms per
+query and heads run per query compare within one run on one map. Rows with a `gate_neighbours`
+are from the gate before (a vote of that many nearest mapping images).
 
 AdamW's beta1 stays at 0.9 (ACE's choice, the package default since it measured 83.4 % against
 82.0 %); --cycle-beta1 cycles it against the one-cycle learning rate (PyTorch's default).
@@ -66,7 +67,7 @@ def add_mapping_options(parser: argparse.ArgumentParser) -> None:
 
 
 def add_gate_options(parser: argparse.ArgumentParser) -> None:
-    """How an ensemble map is localized: once per --gate value, each vote by --gate-neighbours."""
+    """How an ensemble map is localized: once per --gate value."""
     parser.add_argument(
         "--gate",
         type=int,
@@ -74,12 +75,6 @@ def add_gate_options(parser: argparse.ArgumentParser) -> None:
         default=[LocalizeConfig().gate_heads],
         metavar="HEADS",
         help="ensembles: localize once per value of localize's --gate-heads (0: every head runs)",
-    )
-    parser.add_argument(
-        "--gate-neighbours",
-        type=int,
-        default=LocalizeConfig().gate_neighbours,
-        help="ensembles: the nearest mapping images that vote for the heads that run",
     )
 
 
@@ -140,11 +135,11 @@ def main() -> None:
         map_seconds = time.perf_counter() - start
         gates = args.gate if config.clusters > 1 else [None]
         for solver, gate_heads in itertools.product(args.solvers, gates):
-            gate = {} if gate_heads is None else {"gate_heads": gate_heads, "gate_neighbours": args.gate_neighbours}
+            gate = {} if gate_heads is None else {"gate_heads": gate_heads}
             localize_config = LocalizeConfig(
                 global_features=query_features, ransac=replace(RansacConfig(), solver=solver), **gate
             )
-            gate_suffix = "" if gate_heads is None else f".gate{gate_heads}-{args.gate_neighbours}"
+            gate_suffix = "" if gate_heads is None else f".gate{gate_heads}"
             poses = map_path.with_suffix("").with_suffix(f".{solver}{gate_suffix}.poses.txt")
             located = localize_scene(map_path, query_scene, localize_config, poses)
             summary = located.summary
@@ -168,7 +163,6 @@ def main() -> None:
                     "median_deg": summary.median_rotation_deg,
                     "reloc_ms": located.ms_per_frame,
                     "gate_heads": gate_heads,
-                    "gate_neighbours": None if gate_heads in (None, 0) else args.gate_neighbours,
                     "heads_per_query": sum(len(q.heads) for q in located.queries) / len(located.queries),
                     "encoder": result.encoder,
                     "beta1": beta1,
@@ -181,7 +175,7 @@ def main() -> None:
         setting = row["iterations"], row.get("buffer_size", 1_000_000), row.get("short_side", SHORT_SIDE)
         architecture = row.get("head", "ace"), row.get("head_width"), row.get("clusters", 1), row.get("global_features")
         run = row["prior"], row["solver"], row["encoder"], row.get("beta1", "cycled"), row.get("seed", 0)
-        # Ensembles localized before the gate ran every head (gate_heads 0).
+        # Ensembles localized before the gate ran every head (gate_heads 0); the first gate voted.
         gate = row.get("gate_heads", 0 if row.get("clusters", 1) > 1 else None), row.get("gate_neighbours")
         return *run, *setting, *architecture, *gate
 
@@ -205,7 +199,9 @@ def main() -> None:
         head += f" ({r['global_features']})" if r.get("global_features") else ""
         gate_heads = r.get("gate_heads", 0 if clusters > 1 else None)
         if gate_heads is not None:
-            head += " every head" if gate_heads == 0 else f" gate {gate_heads} of {r['gate_neighbours']} nearest"
+            vote = r.get("gate_neighbours")
+            head += " every head" if gate_heads == 0 else f" gate {gate_heads} nearest clusters" if vote is None else (
+                f" gate {gate_heads} by a vote of {vote} nearest")
         cells = [head, r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
         cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", str(r.get("short_side", SHORT_SIDE))]
         cells += ["-" if "map_mb" not in r else f"{r['map_mb']:.1f}"]

@@ -1,7 +1,7 @@
 """Relocalization time per stage for several maps, measured round robin.
 
     python benchmarks/reloc_time.py MAP [MAP ...] [--query runs/redkitchen-b100/query] [--frames all]
-        [--gate H [H ...]] [--gate-neighbours K]
+        [--gate H [H ...]]
 
 Each query is localized against every map in turn before the next query, so that a slow
 spell of the machine falls on all maps alike (separate runs here differ by 15 % or more).
@@ -59,7 +59,7 @@ def main() -> None:
             start = time.perf_counter()
             features, pixels_n2, intrinsics = predictor.features(frame)
             encoded = time.perf_counter()
-            heads = predictor.chosen_heads(features, gate_heads, args.gate_neighbours)
+            heads = predictor.chosen_heads(features, gate_heads)
             coords = predictor.coordinates(features, heads=heads)
             predicted = time.perf_counter()
             estimate = most_inliers([estimate_pose(pixels_n2, coords_n3, intrinsics, ransac) for coords_n3 in coords])
@@ -85,7 +85,7 @@ def main() -> None:
         total_ms = 1000 * np.mean(np.sum([stages[stage] for stage in STAGES], axis=0))
         medians = " | ".join(f"{1000 * np.median(stages[stage]):.0f}" for stage in STAGES)
         medians += f" ({1000 * np.mean(stages['ransac']):.0f})"
-        gate = "-" if count == 1 else "every head" if gate_heads == 0 else f"{gate_heads} of {args.gate_neighbours}"
+        gate = "-" if count == 1 else "every head" if gate_heads == 0 else f"{gate_heads} nearest clusters"
         print(
             f"| {path.name} | {count} | {gate} | {np.mean(heads_run[path, gate_heads]):.2f} | "
             f"{summary.percent_within['5cm/5deg']:.1f} | {total_ms:.0f} | {medians} |"

@@ -14,7 +14,7 @@ from scrpriors.global_features.descriptor import FILE, POOLED, GlobalDescriptor
 from scrpriors.global_features.features_file import names_file, read_features_file, write_features_file
 from scrpriors.global_features.pooled import PcaProjection, fit_pca
 from scrpriors.localize import localizer
-from scrpriors.localize.head_gate import HeadGate, vote
+from scrpriors.localize.head_gate import HeadGate, nearest_heads
 from scrpriors.localize.localizer import LocalizeConfig, ScenePredictor, head_coordinates, localize_scene, most_inliers
 from scrpriors.localize.ransac import PoseEstimate
 from scrpriors.mapfile import load_map, save_map
@@ -308,27 +308,24 @@ def test_the_ensemble_keeps_the_pose_with_most_inliers():
     assert most_inliers(estimates) is estimates[1], "the most inliers; the first head on a tie"
 
 
-def test_the_gate_runs_the_heads_of_the_querys_nearest_mapping_images():
+def test_the_gate_runs_the_heads_of_the_clusters_nearest_the_query():
     head_f = torch.tensor([0, 0, 1, 1, 2, 2])
     similarity_f = torch.tensor([0.1, 0.2, 0.9, 0.8, 0.85, 0.0])  # nearest: images 2, 4, 3, 1, 0, 5
-    assert vote(similarity_f, head_f, heads=1, neighbours=1) == [1]
-    assert vote(similarity_f, head_f, heads=2, neighbours=3) == [1, 2], "head 1 has two votes, head 2 one"
-    assert vote(similarity_f, head_f, heads=3, neighbours=3) == [1, 2], "only heads with votes run"
-    assert vote(similarity_f, head_f, heads=1, neighbours=3) == [1]
-    assert vote(torch.tensor([0.1, 0.2, 0.8, 0.7, 0.9, 0.0]), head_f, heads=2, neighbours=2) == [2, 1], (
-        "a tie goes to the head of the nearer image"
-    )
-    assert vote(similarity_f, head_f, heads=3, neighbours=100) == [1, 2, 0], "every image votes, two for each head"
+    assert nearest_heads(similarity_f, head_f, heads=1) == [1]
+    assert nearest_heads(similarity_f, head_f, heads=2) == [1, 2], "image 4 (head 2) is nearer than image 3"
+    assert nearest_heads(similarity_f, head_f, heads=3) == [1, 2, 0]
+    assert nearest_heads(similarity_f, head_f, heads=5) == [1, 2, 0], "never more heads than the map has"
+    # A cluster border: the second head runs even where the few nearest images are all the first's.
+    border_f = torch.tensor([0.5, 0.6, 0.95, 0.94, 0.93, 0.0])
+    assert nearest_heads(border_f, torch.tensor([0, 0, 1, 1, 1, 2]), heads=2) == [1, 0]
     # The query's descriptor comes from its encoder features: pooled, projected, normalised.
     rows_fd = torch.eye(8)[:6]
     first_eight = PcaProjection(torch.zeros(512), torch.eye(512)[:, :8])
     gate = HeadGate(GlobalDescriptor(POOLED, 8, first_eight), rows_fd, head_f)
     features_1chw = torch.zeros(1, 512, 2, 3)
     features_1chw[0, :8] = (rows_fd[3] + 0.5 * rows_fd[4])[:, None, None]  # nearest image 3, then image 4
-    assert gate.choose(features_1chw, heads=1, neighbours=1) == [1]
-    assert gate.choose(features_1chw, heads=2, neighbours=2) == [1, 2]
-    with pytest.raises(ValueError, match="--gate-neighbours must be at least 1; got 0"):
-        LocalizeConfig(gate_neighbours=0)
+    assert gate.choose(features_1chw, heads=1) == [1]
+    assert gate.choose(features_1chw, heads=2) == [1, 2]
 
 
 def test_a_saved_ensemble_map_round_trips_its_gate_with_fp16_descriptors(tmp_path):
@@ -346,7 +343,7 @@ def test_a_saved_ensemble_map_round_trips_its_gate_with_fp16_descriptors(tmp_pat
     assert torch.equal(loaded.head_f, head_f)
     image_30 = pooled_fc[30].view(1, 512, 1, 1).expand(1, 512, 2, 2)  # its nearest mapping image is itself
     torch.testing.assert_close(loaded.descriptor.from_features(image_30), gate.rows_fd[30:31])
-    assert loaded.choose(image_30, heads=1, neighbours=1) == [1]
+    assert loaded.choose(image_30, heads=1) == [1]
 
 
 @pytest.fixture(scope="module")
@@ -399,7 +396,7 @@ def test_a_gated_ensemble_runs_only_the_heads_of_each_querys_nearest_images(room
     picked = [int(i) for head in (0, 1) for i in np.flatnonzero(labels_f == head)[:2]]
     queries, own = mapping.subset(picked), [(int(labels_f[i]),) for i in picked]
     means, estimates = _record_heads_and_ransac(monkeypatch)
-    gated = localize_scene(path, queries, LocalizeConfig(gate_heads=1, gate_neighbours=1))
+    gated = localize_scene(path, queries, LocalizeConfig(gate_heads=1))
     assert len(means) == len(estimates) == 4, "one head and one RANSAC per query"
     assert [query.heads for query in gated.queries] == own
     for mean_3, (head,) in zip(means, own, strict=True):  # the head that ran is the query's cluster's
@@ -417,12 +414,12 @@ def test_a_gated_ensemble_runs_only_the_heads_of_each_querys_nearest_images(room
 def test_localize_takes_the_gates_options(room_ensemble, tmp_path, monkeypatch):
     mapping, path = room_ensemble
     means, _ = _record_heads_and_ransac(monkeypatch)
-    # 4 queries of the 2-head ensemble: the gate runs one head each (all 12 images vote), 0 runs both.
+    # 4 queries of the 2-head ensemble: the gate runs one head each, 0 runs both.
     for gate_heads, heads_run in (("1", 4), ("0", 8)):
         means.clear()
         poses = tmp_path / f"gate-{gate_heads}.txt"
         args = ["localize", str(path), str(mapping.root), "--frames", "every:3", "--gate-heads", gate_heads,
-                "--gate-neighbours", "20", "--poses-out", str(poses)]
+                "--poses-out", str(poses)]
         assert main(args) == 0
         assert len(poses.read_text().splitlines()) == 4
         assert len(means) == heads_run, f"--gate-heads {gate_heads}: heads run over the 4 queries"

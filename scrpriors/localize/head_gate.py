@@ -4,12 +4,14 @@ Each head of an ensemble maps one k-means cluster of the mapping cameras. A quer
 has not seen gets few inliers from it and runs RANSAC to its iteration cap, so running every
 head costs about one head's time per head. The mapping images whose global descriptors are
 nearest the query's see what it sees, and their heads are the ones that can place it: each
-of the nearest images votes for its own head, and only the heads with the most votes run.
+head is ranked by its mapping image nearest the query, and the first few run. A query at a
+cluster border needs the neighbouring cluster's head as well; a vote among the few nearest
+images, the gate before this one, nearly always chose one head and lost those queries
+(docs/results.md, "An ensemble's retrieval gate").
 """
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass
 
 import torch
@@ -17,13 +19,15 @@ import torch
 from scrpriors.global_features.descriptor import GlobalDescriptor
 
 
-def vote(similarity_f: torch.Tensor, head_f: torch.Tensor, heads: int, neighbours: int) -> list[int]:
-    """At most `heads` heads, most votes first, of the `neighbours` mapping images most
-    similar to the query (`similarity_f`, one per image), each voting for its head `head_f`;
-    on a tie, the head of the more similar image comes first."""
-    nearest = torch.topk(similarity_f, min(neighbours, len(similarity_f))).indices
-    # Counter keeps the order of first votes, nearest image first, and most_common keeps it on ties.
-    return [head for head, _ in Counter(head_f[nearest].tolist()).most_common(heads)]
+def nearest_heads(similarity_f: torch.Tensor, head_f: torch.Tensor, heads: int) -> list[int]:
+    """The `heads` heads whose nearest mapping image is nearest the query, nearest first:
+    `similarity_f` the query's similarity to each mapping image, `head_f` each image's head.
+    The same as taking the heads of the query's nearest images in turn, each head once."""
+    best_h = torch.full((int(head_f.max()) + 1,), -torch.inf).scatter_reduce(
+        0, head_f, similarity_f.float(), "amax"
+    )
+    ranked = torch.argsort(best_h, descending=True, stable=True)[:heads]
+    return [int(head) for head in ranked if torch.isfinite(best_h[head])]
 
 
 @dataclass
@@ -39,10 +43,10 @@ class HeadGate:
     head_f: torch.Tensor
     """(F,) the head of each mapping image."""
 
-    def choose(self, features_1chw: torch.Tensor, heads: int, neighbours: int) -> list[int]:
-        """The heads a query with (1, 512, h, w) encoder features runs, as `vote` chooses them."""
+    def choose(self, features_1chw: torch.Tensor, heads: int) -> list[int]:
+        """The heads a query with (1, 512, h, w) encoder features runs, as `nearest_heads` chooses them."""
         query_d = self.descriptor.from_features(features_1chw)[0].cpu()
-        return vote(self.rows_fd.float() @ query_d, self.head_f, heads, neighbours)
+        return nearest_heads(self.rows_fd.float() @ query_d, self.head_f, heads)
 
     def state(self) -> dict:
         return {"descriptor": self.descriptor.state(), "rows": self.rows_fd.half(), "heads": self.head_f.long()}

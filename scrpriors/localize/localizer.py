@@ -41,12 +41,9 @@ class LocalizeConfig:
     device: str = setting("auto", "'cpu', 'cuda', or 'auto' (CUDA when present)")
     gate_heads: int = setting(
         2,
-        "an ensemble runs only the heads of the query's nearest mapping images by global descriptor, "
-        "at most this many; 0 runs every head",
+        "an ensemble runs only the heads of the clusters nearest the query, this many: each head ranked by its "
+        "mapping image nearest the query by global descriptor; 0 runs every head",
         minimum=0,
-    )
-    gate_neighbours: int = setting(
-        5, "how many of the query's nearest mapping images vote for the ensemble's heads that run", minimum=1
     )
     ransac: RansacConfig = field(default_factory=RansacConfig)
 
@@ -105,14 +102,14 @@ class ScenePredictor:
         intrinsics of the resized image those pixels refer to."""
         return image_features(self.encoder, frame.load_rgb(), frame.intrinsics, self.device, self.scene_map.short_side)
 
-    def chosen_heads(self, features_1chw: torch.Tensor, gate_heads: int, gate_neighbours: int) -> list[int]:
+    def chosen_heads(self, features_1chw: torch.Tensor, gate_heads: int) -> list[int]:
         """The heads a frame with these encoder features runs: those the ensemble's gate
-        chooses (`LocalizeConfig`'s gate_heads and gate_neighbours), or every head (one head,
-        a map without a gate, or gate_heads 0 or at least the number of heads)."""
+        chooses (`LocalizeConfig.gate_heads`), or every head (one head, a map without a gate,
+        or gate_heads 0 or at least the number of heads)."""
         gate, count = self.scene_map.gate, len(self.scene_map.heads)
         if gate is None or not 0 < gate_heads < count:
             return list(range(count))
-        return gate.choose(features_1chw, gate_heads, gate_neighbours)
+        return gate.choose(features_1chw, gate_heads)
 
     def coordinates(
         self, features_1chw: torch.Tensor, global_d: torch.Tensor | None = None, heads: Sequence[int] | None = None
@@ -198,7 +195,7 @@ def localize_scene(
     for index, frame in enumerate(track(scene.frames, desc="localize", unit="img")):
         start = time.perf_counter()
         features, pixels_n2, intrinsics = predictor.features(frame)
-        heads = predictor.chosen_heads(features, config.gate_heads, config.gate_neighbours)
+        heads = predictor.chosen_heads(features, config.gate_heads)
         coords = predictor.coordinates(features, None if global_fd is None else global_fd[index], heads)
         estimate = most_inliers(
             [estimate_pose(pixels_n2, coords_n3, intrinsics, config.ransac) for coords_n3 in coords]
