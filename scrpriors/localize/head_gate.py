@@ -7,7 +7,7 @@ nearest the query's see what it sees, and their heads are the ones that can plac
 head is ranked by its mapping image nearest the query, and the first few run. A query at a
 cluster border needs the neighbouring cluster's head as well; a vote among the few nearest
 images, the gate before this one, nearly always chose one head and lost those queries
-(docs/results.md, "An ensemble's retrieval gate").
+(docs/results.md, "The gate by nearest clusters").
 """
 
 from __future__ import annotations
