@@ -198,10 +198,11 @@ def main() -> None:
         head += f" seed {r['seed']}" if r.get("seed") else ""
         head += f" ({r['global_features']})" if r.get("global_features") else ""
         gate_heads = r.get("gate_heads", 0 if clusters > 1 else None)
-        if gate_heads is not None:
-            vote = r.get("gate_neighbours")
-            head += " every head" if gate_heads == 0 else f" gate {gate_heads} nearest clusters" if vote is None else (
-                f" gate {gate_heads} by a vote of {vote} nearest")
+        vote = r.get("gate_neighbours")
+        if gate_heads == 0:
+            head += " every head"
+        elif gate_heads is not None:
+            head += f" gate {gate_heads} " + ("nearest clusters" if vote is None else f"by a vote of {vote}")
         cells = [head, r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
         cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", str(r.get("short_side", SHORT_SIDE))]
         cells += ["-" if "map_mb" not in r else f"{r['map_mb']:.1f}"]

@@ -411,7 +411,7 @@ def test_a_gated_ensemble_runs_only_the_heads_of_each_querys_nearest_images(room
         np.testing.assert_array_equal(query.cam_to_world, chosen.cam_to_world)
 
 
-def test_localize_takes_the_gates_options(room_ensemble, tmp_path, monkeypatch):
+def test_localize_takes_the_gate_heads_option(room_ensemble, tmp_path, monkeypatch):
     mapping, path = room_ensemble
     means, _ = _record_heads_and_ransac(monkeypatch)
     # 4 queries of the 2-head ensemble: the gate runs one head each, 0 runs both.
