@@ -202,7 +202,7 @@ def main() -> None:
         if gate_heads == 0:
             head += " every head"
         elif gate_heads is not None:
-            head += f" gate {gate_heads} " + ("nearest clusters" if vote is None else f"by a vote of {vote}")
+            head += f" gate: nearest {gate_heads} clusters" if vote is None else f" gate {gate_heads}, vote of {vote}"
         cells = [head, r["prior"], r["solver"], f"{r['map_minutes']:.1f}", str(r["iterations"])]
         cells += [f"{r.get('buffer_size', 1_000_000) / 1e6:g}M", str(r.get("short_side", SHORT_SIDE))]
         cells += ["-" if "map_mb" not in r else f"{r['map_mb']:.1f}"]

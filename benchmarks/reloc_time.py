@@ -85,7 +85,7 @@ def main() -> None:
         total_ms = 1000 * np.mean(np.sum([stages[stage] for stage in STAGES], axis=0))
         medians = " | ".join(f"{1000 * np.median(stages[stage]):.0f}" for stage in STAGES)
         medians += f" ({1000 * np.mean(stages['ransac']):.0f})"
-        gate = "-" if count == 1 else "every head" if gate_heads == 0 else f"{gate_heads} nearest clusters"
+        gate = "-" if count == 1 else "every head" if gate_heads == 0 else f"nearest {gate_heads} clusters"
         print(
             f"| {path.name} | {count} | {gate} | {np.mean(heads_run[path, gate_heads]):.2f} | "
             f"{summary.percent_within['5cm/5deg']:.1f} | {total_ms:.0f} | {medians} |"
