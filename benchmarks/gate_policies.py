@@ -43,7 +43,7 @@ def every_head(map_path: Path, query: Path) -> dict[str, np.ndarray]:
     similarity, inliers, rotation, translation = [], [], [], []
     for frame in track(load_scene(query).frames, desc="every head", unit="img"):
         features, pixels_n2, intrinsics = predictor.features(frame)
-        similarity.append((gate.rows_fd.float() @ gate.descriptor.from_features(features)[0].cpu()).numpy())
+        similarity.append(gate.similarity(features).numpy())
         estimates = [estimate_pose(pixels_n2, coords_n3, intrinsics, RansacConfig())
                      for coords_n3 in predictor.coordinates(features)]
         inliers.append([e.inliers for e in estimates])

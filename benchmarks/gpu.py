@@ -47,7 +47,7 @@ from scrpriors.mapping.trainer import map_scene
 from scrpriors.sfm.config import config_from_preset as reconstruct_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.outputs import POSES_FILE
-from scrpriors.sfm.poses_file import is_registered, read_poses_file
+from scrpriors.sfm.poses_file import read_poses_file
 from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
@@ -135,7 +135,7 @@ def main() -> None:
         reconstruct(prepare_input(every_5th), out, config)
         entries = read_poses_file(out / POSES_FILE)
         what = f"{len(every_5th)} images, preset {args.reconstruct_preset}"
-        registered = int(sum(is_registered(entry.confidence, held=entry.held) for entry in entries))
+        registered = sum(entry.registered() for entry in entries)
         if registered < 3:
             return what, f"{registered} registered: too few to align to the ground truth"
         evaluation = evaluate_poses(entries, every_5th)

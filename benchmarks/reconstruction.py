@@ -50,7 +50,7 @@ from scrpriors.sfm.colmap_start import poses_of_model, run_pycolmap
 from scrpriors.sfm.config import config_from_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.outputs import POSES_FILE
-from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, RECORD_FILE, PoseEntry, read_poses_file
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, read_poses_file
 from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
@@ -126,13 +126,13 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
             shutil.rmtree(folder)
     start = time.perf_counter()
     result = reconstruct(inputs, out, config)
-    held = len(json.loads((out / RECORD_FILE).read_text())["held_from_colmap"])
     # A resumed run's wall time is this session's part; the reconstruction records its stages' total.
     minutes = (result.seconds if resume else time.perf_counter() - start) / 60
-    evaluation = evaluate_poses(read_poses_file(out / POSES_FILE), scene, PAPER_MIN_CONFIDENCE)
+    entries = read_poses_file(out / POSES_FILE)  # marks the held images from the record beside it
+    evaluation = evaluate_poses(entries, scene, PAPER_MIN_CONFIDENCE)
     return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal,
                                         "seed_depth": "colmap" if init == "colmap" else seeding,
-                                        "held_from_colmap": held}
+                                        "held_from_colmap": sum(e.held for e in entries)}
 
 
 def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str) -> dict:

@@ -10,7 +10,7 @@ from scrpriors.data.scene import Scene
 from scrpriors.eval.depth_evaluation import DepthReport
 from scrpriors.eval.metrics import AccuracySummary
 from scrpriors.eval.pose_evaluation import evaluate_poses
-from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, is_registered
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ def relocalization_metrics(summary: AccuracySummary, depth: DepthReport | None) 
 def reconstruction_metrics(entries: list[PoseEntry], truth: Scene) -> dict[str, float | None]:
     """`evaluate-poses` of a reconstruction. With fewer registered images than the alignment
     needs, nothing can be scored against ground truth: every image counts as a failure."""
-    registered = int(np.sum([is_registered(e.confidence, PAPER_MIN_CONFIDENCE, e.held) for e in entries]))
+    registered = sum(e.registered() for e in entries)
     if registered < ALIGNMENT_MIN_IMAGES:
         return {
             "within_5cm5deg": 0.0,

@@ -22,7 +22,7 @@ from scrpriors.data.scene import Scene
 from scrpriors.eval.alignment import Similarity, robust_similarity
 from scrpriors.eval.metrics import threshold_label
 from scrpriors.geometry import invert_pose, pose_errors, rotation_angle_deg
-from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, is_registered
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry
 
 THRESHOLDS = ((0.05, 5.0), (0.10, 10.0))
 
@@ -112,7 +112,7 @@ def evaluate_poses(
             f"{len(unknown)} image(s) of the pose file are not in {truth.root}, e.g. {unknown[0]}; "
             "give the ground-truth scene the reconstruction was made from"
         )
-    registered = [e for e in entries if is_registered(e.confidence, min_confidence, e.held)]
+    registered = [e for e in entries if e.registered(min_confidence)]
     true_poses = [frames[e.name].cam_to_world for e in registered]
     similarity, inliers = align_registered([e.cam_to_world for e in registered], true_poses, inlier_threshold_m)
     aligned = [similarity.apply_pose(e.cam_to_world) for e in registered]

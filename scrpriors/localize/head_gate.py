@@ -43,10 +43,13 @@ class HeadGate:
     head_f: torch.Tensor
     """(F,) the head of each mapping image."""
 
+    def similarity(self, features_1chw: torch.Tensor) -> torch.Tensor:
+        """(F,) cosine similarity of a query with (1, 512, h, w) encoder features to each mapping image."""
+        return self.rows_fd.float() @ self.descriptor.from_features(features_1chw)[0].cpu()
+
     def choose(self, features_1chw: torch.Tensor, heads: int) -> list[int]:
-        """The heads a query with (1, 512, h, w) encoder features runs, as `nearest_heads` chooses them."""
-        query_d = self.descriptor.from_features(features_1chw)[0].cpu()
-        return nearest_heads(self.rows_fd.float() @ query_d, self.head_f, heads)
+        """The heads a query with these encoder features runs, as `nearest_heads` chooses them."""
+        return nearest_heads(self.similarity(features_1chw), self.head_f, heads)
 
     def state(self) -> dict:
         return {"descriptor": self.descriptor.state(), "rows": self.rows_fd.half(), "heads": self.head_f.long()}

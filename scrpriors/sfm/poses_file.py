@@ -39,6 +39,9 @@ class PoseEntry:
     held: bool = False
     """The pose is COLMAP's, held by `reconstruct --init colmap`: registered whatever its confidence."""
 
+    def registered(self, min_confidence: int = PAPER_MIN_CONFIDENCE) -> bool:
+        return bool(is_registered(self.confidence, min_confidence, self.held))
+
 
 def is_registered(confidence: np.ndarray | int, min_confidence: int = PAPER_MIN_CONFIDENCE,
                   held: np.ndarray | bool = False) -> np.ndarray | bool:
