@@ -72,3 +72,23 @@ def test_inward_gaze_sees_across_the_room(seed):
     assert median_depth["inward"] > 1.15 * median_depth["around"]
     with pytest.raises(ValueError, match="unknown gaze"):
         camera_path(room, 3, np.random.default_rng(0), "upward")
+
+
+def test_the_unique_room_is_the_textured_room_with_no_texture_shown_twice():
+    textured, unique = generate_room(3, "rectangle", "textured"), generate_room(3, "rectangle", "unique")
+    mesh, face_material = unique.mesh()
+    np.testing.assert_array_equal(mesh.vertices, textured.mesh()[0].vertices)
+
+    def spans(room):
+        return [np.ptp(mesh.vertices[mesh.faces[face_material == i]].reshape(-1, 3), axis=0).max()
+                for i in range(len(room.materials))]
+
+    assert any(span > m.tile_m for span, m in zip(spans(textured), textured.materials, strict=True))
+    for span, material in zip(spans(unique), unique.materials, strict=True):
+        assert span < material.tile_m, f"{material.name} repeats within its {span:.2f} m"
+    pose = camera_path(textured, 10, np.random.default_rng(0))[0]
+    gradient = {}
+    for name, room in (("textured", textured), ("unique", unique)):
+        rgb, _ = Renderer(room).render(pose, K)
+        gradient[name] = np.abs(np.diff(rgb.astype(float), axis=1)).mean()
+    assert gradient["unique"] > 0.5 * gradient["textured"], "still a textured room"

@@ -36,7 +36,7 @@ class SynthConfig:
     )
     query_frames: int = setting(100, "frames of the separate query trajectory (test/); 0 for none", minimum=0)
     layout: str | None = setting(None, "rectangle, l-shape or two-rooms; default: random per scene", choices=LAYOUTS)
-    variant: str = setting("textured", "textured, textureless, plain-walls or repeated", choices=VARIANTS)
+    variant: str = setting("textured", ", ".join(VARIANTS[:-1]) + " or " + VARIANTS[-1], choices=VARIANTS)
     gaze: str = setting(
         "around", "camera gaze: 'around' (about the walking direction) or 'inward' (across the room)", choices=GAZES
     )

@@ -11,10 +11,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from scrpriors.data.synthetic.textures import Material, checker, flat, picture, random_material
+from scrpriors.data.synthetic.textures import Material, checker, flat, picture, random_material, unrepeated
 
-VARIANTS = ("textured", "textureless", "plain-walls", "repeated")
-"""'textureless': plain walls and floor, furniture mostly plain; 'plain-walls': plain walls, floor
+VARIANTS = ("textured", "unique", "textureless", "plain-walls", "repeated")
+"""'textured': photo and procedural textures, each repeated every 0.4-4 m; 'unique': the same
+room with no texture shown twice (procedural ones drawn at the size of their surface,
+photographs stretched across it), so that nothing a view sees is anywhere else;
+'textureless': plain walls and floor, furniture mostly plain; 'plain-walls': plain walls, floor
 and ceiling around textured furniture and pictures (the paper's teaser case); 'repeated': the
 same pattern on every surface."""
 LAYOUTS = ("rectangle", "l-shape", "two-rooms")
@@ -265,13 +268,28 @@ def generate_room(seed: int, layout: str | None = None, variant: str = "textured
     wall, floor, ceiling = surface
     polygon = _layout(room, rng, wall)
     walls = [wall]
-    if variant == "textured":
+    if variant in ("textured", "unique"):
         # One material per wall: a texture shared by every wall repeats the same patches
         # all around the room, which no scene coordinate regressor can tell apart.
         walls += [room.material(random_material(rng, WALL_KINDS, 0.6, WALL_TILE_M)) for _ in polygon[1:]]
     _walls(room, polygon, walls)
-    if variant in ("textured", "plain-walls"):
+    if variant in ("textured", "unique", "plain-walls"):
         _pictures(room, polygon, rng)
     _floor_and_ceiling(room, floor, ceiling)
     _place_furniture(room, rng, kinds)
+    if variant == "unique":
+        _unrepeat_textures(room, rng)
     return room
+
+
+def _unrepeat_textures(room: Room, rng: np.random.Generator) -> None:
+    """Each material whose surfaces span more than one tile of its texture made to span them once.
+    The renderer repeats a texture every `tile_m` metres of world coordinates, and each repeat is a
+    second place where a patch truly belongs: a block of views of the textured room that face a
+    wall with a 2.47 m period was reconstructed 2.45 m off (docs/results.md)."""
+    mesh, face_material = room.mesh()
+    for index, material in enumerate(room.materials):
+        corners = mesh.vertices[mesh.faces[face_material == index]].reshape(-1, 3)
+        span_m = float(np.ptp(corners, axis=0).max()) + 0.01 if len(corners) else 0.0
+        if span_m > material.tile_m:
+            room.materials[index] = unrepeated(material, span_m, rng)

@@ -68,15 +68,17 @@ def photo(name: str, rng: np.random.Generator) -> np.ndarray:
     return cv2.resize(image[y : y + side, x : x + side], (TEXTURE_SIZE, TEXTURE_SIZE), interpolation=cv2.INTER_AREA)
 
 
-def _smooth_noise(rng: np.random.Generator, octaves: int = 4) -> np.ndarray:
-    """Tileable fractal value noise in [0, 1]."""
-    total = np.zeros((TEXTURE_SIZE, TEXTURE_SIZE), np.float32)
+def _smooth_noise(rng: np.random.Generator, octaves: int = 4, repeats: int = 1) -> np.ndarray:
+    """Tileable fractal value noise in [0, 1], `repeats` x `repeats` tiles' worth of it at the size
+    of as many tiles (independent cells, so the larger texture does not repeat)."""
+    size = TEXTURE_SIZE * repeats
+    total = np.zeros((size, size), np.float32)
     for octave in range(octaves):
-        cells = 4 * 2**octave
+        cells = 4 * 2**octave * repeats
         grid = rng.random((cells, cells)).astype(np.float32)
         tiled = np.tile(grid, (3, 3))
-        up = cv2.resize(tiled, (3 * TEXTURE_SIZE, 3 * TEXTURE_SIZE), interpolation=cv2.INTER_CUBIC)
-        total += up[TEXTURE_SIZE : 2 * TEXTURE_SIZE, TEXTURE_SIZE : 2 * TEXTURE_SIZE] / 2**octave
+        up = cv2.resize(tiled, (3 * size, 3 * size), interpolation=cv2.INTER_CUBIC)
+        total += up[size : 2 * size, size : 2 * size] / 2**octave
     total -= total.min()
     return total / max(total.max(), 1e-6)
 
@@ -85,29 +87,36 @@ def _tint(gray: np.ndarray, colour: np.ndarray) -> np.ndarray:
     return np.clip(gray[..., None] * colour[None, None, :], 0.0, 1.0).astype(np.float32)
 
 
-def wood(rng: np.random.Generator) -> np.ndarray:
-    y, x = np.mgrid[0:TEXTURE_SIZE, 0:TEXTURE_SIZE] / TEXTURE_SIZE
-    rings = np.sin(2 * np.pi * (rng.integers(6, 14) * (y + 0.15 * _smooth_noise(rng))) + 3 * x)
-    grain = 0.6 + 0.25 * rings + 0.15 * _smooth_noise(rng, 6)
+def _grid(repeats: int) -> tuple[np.ndarray, np.ndarray]:
+    """(y, x) texture coordinates in tiles, 0 to `repeats`."""
+    size = TEXTURE_SIZE * repeats
+    return np.mgrid[0:size, 0:size] / TEXTURE_SIZE
+
+
+def wood(rng: np.random.Generator, repeats: int = 1) -> np.ndarray:
+    y, x = _grid(repeats)
+    rings = np.sin(2 * np.pi * (rng.integers(6, 14) * (y + 0.15 * _smooth_noise(rng, repeats=repeats))) + 3 * x)
+    grain = 0.6 + 0.25 * rings + 0.15 * _smooth_noise(rng, 6, repeats)
     return _tint(grain, np.array([0.75, 0.5, 0.3]) * rng.uniform(0.7, 1.2))
 
 
-def tiles(rng: np.random.Generator) -> np.ndarray:
+def tiles(rng: np.random.Generator, repeats: int = 1) -> np.ndarray:
     count = int(rng.integers(2, 6))
-    y, x = np.mgrid[0:TEXTURE_SIZE, 0:TEXTURE_SIZE] * count / TEXTURE_SIZE
+    y, x = _grid(repeats)
+    y, x = y * count, x * count
     grout = (np.minimum(x % 1, y % 1) < 0.06).astype(np.float32)
     cell = (np.floor(x) + np.floor(y) * count).astype(int) % 7
     shades = 0.65 + 0.35 * rng.random(7)
-    base = shades[cell] * (0.9 + 0.1 * _smooth_noise(rng, 5))
+    base = shades[cell] * (0.9 + 0.1 * _smooth_noise(rng, 5, repeats))
     return _tint(base * (1 - grout) + 0.3 * grout, rng.uniform(0.5, 1.0, 3))
 
 
-def plaster(rng: np.random.Generator) -> np.ndarray:
-    return _tint(0.8 + 0.2 * _smooth_noise(rng, 6), rng.uniform(0.6, 1.0, 3))
+def plaster(rng: np.random.Generator, repeats: int = 1) -> np.ndarray:
+    return _tint(0.8 + 0.2 * _smooth_noise(rng, 6, repeats), rng.uniform(0.6, 1.0, 3))
 
 
-def noise(rng: np.random.Generator) -> np.ndarray:
-    return np.stack([_smooth_noise(rng, 5) for _ in range(3)], axis=2)
+def noise(rng: np.random.Generator, repeats: int = 1) -> np.ndarray:
+    return np.stack([_smooth_noise(rng, 5, repeats) for _ in range(3)], axis=2)
 
 
 def checker(rng: np.random.Generator) -> np.ndarray:
@@ -136,6 +145,21 @@ def random_material(
         return Material(photo(name, rng), tile, f"photo:{name}")
     kind = kinds[rng.integers(len(kinds))]
     return Material(PROCEDURAL[kind](rng), tile, kind)
+
+
+def unrepeated(material: Material, span_m: float, rng: np.random.Generator) -> Material:
+    """The material over at least `span_m` metres without showing a texel twice: a procedural
+    texture drawn anew at the size of as many tiles (the same detail per metre), a photograph at
+    its own resolution stretched across the span."""
+    if material.name in PROCEDURAL:
+        repeats = int(np.ceil(span_m / material.tile_m))
+        return Material(PROCEDURAL[material.name](rng, repeats), repeats * material.tile_m, material.name)
+    name = material.name.split(":", 1)[-1]
+    image = sample_photo(name) if name in PHOTOS else material.texture
+    side = min(image.shape[:2])
+    size = max(side, TEXTURE_SIZE)
+    texture = cv2.resize(image[:side, :side], (size, size), interpolation=cv2.INTER_CUBIC)
+    return Material(np.clip(texture, 0.0, 1.0), span_m, material.name)
 
 
 def picture(rng: np.random.Generator, width_m: float) -> Material:
