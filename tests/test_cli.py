@@ -121,6 +121,10 @@ def test_readme_synth_and_prior_training_options_run_through_main(tmp_path):
     assert main(synth) == 0
     assert sorted(p.name for p in rooms.iterdir()) == ["scene-0000", "scene-0001"]
     assert len(list((rooms / "scene-0001" / "test" / "rgb").iterdir())) == 2
+    unique = tmp_path / "unique"
+    assert main(["synth", str(unique), "--scenes", "1", "--mapping-frames", "2", "--query-frames", "0", "--points",
+                 "300", "--width", "64", "--height", "48", "--variant", "unique"]) == 0
+    assert "variant unique" in (unique / "scene-0000" / "scene.txt").read_text()
     run = tmp_path / "prior-run"
     train = ["train-diffusion-prior", str(rooms), "--out", str(run), "--max-minutes", "0", "--steps", "50",
              "--batch-size", "1", "--points", "256", "--warmup-steps", "1", "--width", "0.25"]
