@@ -135,16 +135,17 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
                                         "held_from_colmap": sum(e.held for e in entries)}
 
 
-def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str) -> dict:
+def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str, seed: int) -> dict:
     """pycolmap on the scene's images: the focal fixed at the calibrated one, or refined from 0.7 x diagonal;
     `matching` sequential (neighbours in the sequence) or exhaustive (every pair, as `--init colmap` matches).
-    The same pipeline as `--init colmap`'s start, left at COLMAP's scale (the evaluation aligns with scale)."""
+    The same pipeline as `--init colmap`'s start with the same seed, left at COLMAP's scale (the evaluation
+    aligns with scale)."""
     k = scene.frames[0].intrinsics
     if refine_focal:
         k = initial_intrinsics(k.width, k.height)
     start = time.perf_counter()
     model, names = run_pycolmap([f.image_path for f in scene.frames], k, out, refine_focal,
-                                exhaustive=matching == "exhaustive")
+                                exhaustive=matching == "exhaustive", seed=seed)
     minutes = (time.perf_counter() - start) / 60
     world_to_cam_n44, registered_n, focal = poses_of_model(model, names, len(scene.frames), 1.0, k.fx)
     entries = [
@@ -194,7 +195,7 @@ def main() -> None:
         help="reconstruct a rendered procedural room of this variant instead of RedKitchen",
     )
     parser.add_argument("--preset", default="cpu", choices=("cpu", "paper"))
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the reconstructions and of COLMAP's RANSAC")
     parser.add_argument("--out", type=Path, default=Path("runs/reconstruction"))
     parser.add_argument(
         "--resume",
@@ -220,14 +221,14 @@ def main() -> None:
     for wanted, name, refine in ((args.colmap, "colmap", False), (args.colmap_focal, "colmap-focal", True)):
         if wanted:
             runs.append((name + matching, lambda name=name, refine=refine: run_colmap(
-                scene, args.out / f"{prefix}-{name}{matching}", refine, args.colmap_matching)))
+                scene, args.out / f"{prefix}-{name}{matching}-{args.seed}", refine, args.colmap_matching, args.seed)))
     for variant, run in runs:
         row = {
             "scene": scene_name,
             "frames": len(scene),
             "variant": variant,
             "preset": args.preset if not variant.startswith("colmap") else "-",
-            "seed": args.seed if not variant.startswith("colmap") else 0,
+            "seed": args.seed,
         } | run()
         rows = [r for r in rows if _key(r) != _key(row)] + [row]
         write_text_atomically(results_path, json.dumps(rows, indent=1) + "\n")

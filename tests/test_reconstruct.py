@@ -211,13 +211,23 @@ def test_colmap_start_registers_a_textured_room_at_metric_scale(room, tmp_path):
     scene = load_scene(room, frames="range:0:12")
     truth = np.stack([f.cam_to_world for f in scene.frames])
     median_depth = float(np.median([np.median(f.load_depth_m()) for f in scene.frames]))
-    start = colmap_start(prepare_input(scene), tmp_path / "colmap", False, None, median_depth)
+    start = colmap_start(prepare_input(scene), tmp_path / "colmap", False, None, median_depth, seed=0)
     assert start.registered_n.sum() >= 6, "SIFT finds too little in these renders for all 12 (COLMAP: 8 of 12)"
     centres = np.stack([np.linalg.inv(m)[:3, 3] for m in start.world_to_cam_n44[start.registered_n]])
-    # COLMAP places a few of these renders wrongly (repeated texture), and how many varies between
-    # runs (4 or 5 of 8 consistent in a clean clone and here); the others fix the scale.
+    # COLMAP places a few of these renders wrongly (repeated texture); the others fix the scale.
     fit, inliers = robust_similarity(centres, truth[start.registered_n, :3, 3], 0.05)
     assert inliers.sum() >= 4 and 0.8 < fit.scale < 1.25, "scaled so that the median point depth is metric"
+
+
+def test_colmap_start_is_the_same_for_the_same_seed(room, tmp_path):
+    from scrpriors.sfm.colmap_start import colmap_start
+
+    inputs = prepare_input(load_scene(room, frames="range:0:12"))
+    # Unseeded, COLMAP's RANSAC drew from the clock: which of these renders it placed, and where, varied.
+    first, second = (colmap_start(inputs, tmp_path / f"colmap-{run}", False, None, 1.0, seed=3) for run in range(2))
+    assert first.registered_n.sum() >= 6
+    assert (first.registered_n == second.registered_n).all()
+    np.testing.assert_allclose(first.world_to_cam_n44, second.world_to_cam_n44, atol=1e-6)
 
 
 def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):

@@ -76,11 +76,11 @@ def _metric_scale(model, names: dict[str, int], inputs: ReconstructionInput, dep
 
 
 def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, refine_focal: bool,
-                 exhaustive: bool) -> tuple[object | None, dict[str, int]]:
+                 exhaustive: bool, seed: int) -> tuple[object | None, dict[str, int]]:
     """pycolmap's SIFT structure-from-motion on the images, in `folder` (a scratch folder, replaced):
     SIMPLE_PINHOLE starting at `intrinsics`, every pair matched or neighbours in the given order,
-    incremental mapping. Returns the model with the most images (None if none) and the index of
-    each image by its name in the model."""
+    incremental mapping, every RANSAC of matching and mapping drawn from `seed`. Returns the model
+    with the most images (None if none) and the index of each image by its name in the model."""
     import pycolmap
 
     if folder.exists():
@@ -98,9 +98,15 @@ def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, 
     reader = pycolmap.ImageReaderOptions(camera_model="SIMPLE_PINHOLE", camera_params=f"{k.fx},{k.cx},{k.cy}")
     pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               device=pycolmap.Device.cpu)
+    # COLMAP seeds its RANSAC from the clock unless told: its registrations varied between runs
+    # (76 and 84 of the same 100 views).
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = seed
     match = pycolmap.match_exhaustive if exhaustive else pycolmap.match_sequential
-    match(database, device=pycolmap.Device.cpu)
-    options = pycolmap.IncrementalPipelineOptions(ba_refine_focal_length=refine_focal, ba_refine_principal_point=False)
+    match(database, verification_options=verification, device=pycolmap.Device.cpu)
+    options = pycolmap.IncrementalPipelineOptions(ba_refine_focal_length=refine_focal, ba_refine_principal_point=False,
+                                                  random_seed=seed)
+    options.mapper.random_seed = seed
     models = pycolmap.incremental_mapping(database, images, folder / "sparse", options)
     model = max(models.values(), key=lambda m: m.num_reg_images()) if models else None
     return model, names
@@ -124,11 +130,12 @@ def poses_of_model(model, names: dict[str, int], count: int, scale: float,
 
 
 def colmap_start(inputs: ReconstructionInput, folder: Path, refine_focal: bool,
-                 depth_network: DepthNetwork | None, fallback_depth_m: float) -> ColmapStart:
-    """Run pycolmap on the images in `folder` (a scratch folder, replaced) and return its metric poses."""
+                 depth_network: DepthNetwork | None, fallback_depth_m: float, seed: int) -> ColmapStart:
+    """Run pycolmap (its RANSAC seeded by `seed`) on the images in `folder` (a scratch folder,
+    replaced) and return its metric poses."""
     k = inputs.frames[0].intrinsics
     model, names = run_pycolmap([f.image_path for f in inputs.frames], k, folder, refine_focal,
-                                exhaustive=len(inputs) <= EXHAUSTIVE_UP_TO)
+                                exhaustive=len(inputs) <= EXHAUSTIVE_UP_TO, seed=seed)
     if model is None:
         logger.warning("COLMAP registered no image; the rounds start from nothing")
         return ColmapStart(*poses_of_model(None, names, len(inputs), 1.0, k.fx))

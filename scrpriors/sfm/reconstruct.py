@@ -238,7 +238,7 @@ def _colmap_state(run: _Reconstruction, folder: Path, depth_network: DepthNetwor
     """The state COLMAP's registration gives, in place of the seed; None (seed instead) when
     it registers fewer than two images."""
     config = run.config
-    colmap = colmap_start(run.inputs, folder, run.refine_focal, depth_network, config.laplace_mu)
+    colmap = colmap_start(run.inputs, folder, run.refine_focal, depth_network, config.laplace_mu, config.seed)
     registered = colmap.registered_n
     if registered.sum() < 2:
         logger.warning("COLMAP registered %d image(s): seeding as ACE0 does instead", registered.sum())
