@@ -17,6 +17,15 @@ def _base_type(annotation: object) -> type:
     return annotation
 
 
+def _shown(default: object) -> str:
+    """A default as `--help` prints it: floats to 4 digits, tuples as the values one would type."""
+    if isinstance(default, float):
+        return f"{default:.4g}"
+    if isinstance(default, tuple):
+        return " ".join(_shown(item) for item in default) or "none"
+    return str(default)
+
+
 def add_config_options(
     parser: argparse.ArgumentParser,
     config_type: type,
@@ -32,7 +41,7 @@ def add_config_options(
         if field.name in skip or dataclasses.is_dataclass(kind):
             continue
         default = getattr(instance, field.name)
-        shown = f"{default:.4g}" if isinstance(default, float) else str(default)
+        shown = _shown(default)
         note = (defaults_note or {}).get(field.name, None if default is None else f"default: {shown}")
         doc = field.metadata.get("help", "")
         help_text = f"{doc} ({note})" if note else doc
@@ -43,7 +52,7 @@ def add_config_options(
         elif typing.get_origin(kind) is tuple:
             item = typing.get_args(kind)[0]
             parser.add_argument(
-                option_name(field.name), type=item, nargs="+", default=None, metavar=field.name.upper(), help=doc
+                option_name(field.name), type=item, nargs="+", default=None, metavar=field.name.upper(), help=help_text
             )
         else:
             parser.add_argument(

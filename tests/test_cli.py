@@ -123,8 +123,9 @@ def test_readme_synth_and_prior_training_options_run_through_main(tmp_path):
     assert len(list((rooms / "scene-0001" / "test" / "rgb").iterdir())) == 2
     unique = tmp_path / "unique"
     assert main(["synth", str(unique), "--scenes", "1", "--mapping-frames", "2", "--query-frames", "0", "--points",
-                 "300", "--width", "64", "--height", "48", "--variant", "unique"]) == 0
-    assert "variant unique" in (unique / "scene-0000" / "scene.txt").read_text()
+                 "300", "--width", "64", "--height", "48", "--variant", "unique", "--first-seed", "7"]) == 0
+    description = (unique / "scene-0007" / "scene.txt").read_text()
+    assert "seed 7" in description and "variant unique" in description
     run = tmp_path / "prior-run"
     train = ["train-diffusion-prior", str(rooms), "--out", str(run), "--max-minutes", "0", "--steps", "50",
              "--batch-size", "1", "--points", "256", "--warmup-steps", "1", "--width", "0.25"]
@@ -132,3 +133,12 @@ def test_readme_synth_and_prior_training_options_run_through_main(tmp_path):
     from scrpriors.prior_models.diffusion_model import load_diffusion_model
 
     assert load_diffusion_model(run / "prior.pt").record["steps"] == 1, "--max-minutes 0 stops after one step"
+
+
+def test_help_gives_the_default_of_a_list_option(capsys):
+    """`--focal-search` takes several values; its help used to omit the default the README quotes."""
+    with pytest.raises(SystemExit) as done:
+        main(["reconstruct", "--help"])
+    assert done.value.code == 0
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "(default: 0.8 0.9 1.1 1.25)" in help_text

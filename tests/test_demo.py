@@ -31,6 +31,18 @@ def test_demo_writes_its_report(tmp_path, capsys, caplog):
     assert "rendering" not in again and "mapping 2 frames" not in again
 
 
+def test_the_demo_maps_its_second_map_with_the_prior_given(tmp_path):
+    from scrpriors.mapfile import load_map
+
+    out = tmp_path / "demo"
+    args = ["demo", "--out", str(out), "--mapping-frames", "2", "--query-frames", "2", "--prior", "laplace-nll"]
+    assert main([*args, "--preset", "cpu-fp32", "--iterations", "3", "--buffer-size", "5120"]) == 0
+    summary = (out / "summary.md").read_text()
+    assert "| laplace-nll |" in summary and "| rgbd-laplace |" not in summary
+    assert load_map(out / "maps" / "laplace-nll.map.pt").config["prior"] == "laplace-nll"
+    assert len((out / "poses" / "laplace-nll.txt").read_text().splitlines()) == 2
+
+
 @pytest.mark.parametrize(
     ("machine_default", "preset", "iterations"),
     [("cpu-fp32", "cpu-fp32", 1000), ("cpu", "cpu", 2500), ("paper", "cpu", 2500)],

@@ -64,6 +64,18 @@ def test_an_image_network_trains_and_predicts_without_the_encoder(tmp_path):
     assert prediction.depth_hw.shape == (300, 500) and (prediction.depth_hw > 0).all()
 
 
+def test_training_reads_a_real_scan_given_with_scenes(scannet_export, tmp_path):
+    """A user's RGB-D scan (`--scenes`) joins the rendered rooms, and the record names it."""
+    scan = scannet_export()
+    out = tmp_path / "mixed"
+    settings = {**TINY, "rooms": 1, "frames_per_room": 2, "validation_rooms": 1, "network": "image", "steps": 2}
+    options = [item for name, value in settings.items() for item in (f"--{name.replace('_', '-')}", str(value))]
+    assert main(["train-depth-network", "--out", str(out), *options, "--scenes", str(scan), "--scene-frames", "4"]) == 0
+    data = json.loads((out / "depth.json").read_text())["data"]
+    assert data["real_scans"] == [{"folder": str(scan), "layout": "scannet", "views": 4}]
+    assert data["procedural_rooms"] == 1 and data["seven_scenes_used"] is False
+
+
 def test_the_shipped_network_beat_its_start_on_held_out_rooms():
     record = json.loads(SHIPPED_DEPTH.with_suffix(".json").read_text())
     start, end = record["validation_at_start"], record["validation"]

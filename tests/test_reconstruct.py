@@ -247,6 +247,20 @@ def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):
     assert len(entries) == 12 and sum(e.confidence > 0 for e in entries) >= 12 - rounds[0]["registered"]
 
 
+def test_the_seed_option_seeds_colmaps_start(room, tmp_path, monkeypatch, capsys):
+    seeds = []
+
+    def colmap_start(*args):
+        seeds.append(args[-1])
+        raise RuntimeError("stopped after COLMAP's start")
+
+    monkeypatch.setattr(reconstruct_module, "colmap_start", colmap_start)
+    args = ["reconstruct", str(room), str(tmp_path / "out"), "--frames", "range:0:8", "--init", "colmap",
+            "--seed", "5", *TINY_OPTIONS]
+    assert main(args) == 2 and "stopped after COLMAP's start" in capsys.readouterr().err
+    assert seeds == [5], "--seed seeds COLMAP's RANSAC too"
+
+
 def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
     """COLMAP's bundle-adjusted poses are more accurate than PnP on a head fitted to them: the
     images it registered keep their poses and the focal through the rounds and into the outputs."""
@@ -261,8 +275,10 @@ def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
     monkeypatch.setattr(reconstruct_module, "colmap_start",
                         lambda *args: ColmapStart(world_to_cam_n44, held, focal))
     out = tmp_path / "out"
+    # No 320x240 image reaches 5000 inliers: the rounds map the held images alone.
     args = ["reconstruct", str(room), str(out), "--frames", "range:0:12", "--init", "colmap", "--refine-focal",
-            "--registration-confidence", "50", *TINY_OPTIONS, "--round-iterations", "300", "--final-iterations", "300"]
+            "--registration-confidence", "5000", *TINY_OPTIONS, "--round-iterations", "300",
+            "--final-iterations", "300"]
     assert main(args) == 0
     entries = read_poses_file(out / "poses_final.txt")
     written_n44 = np.stack([e.cam_to_world for e in entries])
@@ -276,6 +292,7 @@ def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
     # Registered by COLMAP whatever their count against a 300-iteration head: counted, exported, evaluated.
     assert any(e.confidence <= 1000 for e in entries[:6]), "a 320x240 image has 1200 predictions at most"
     assert [e.held for e in entries] == list(held) and record["registered"] >= 6
+    assert [r["registered"] for r in record["rounds"]] == [6, 6, 6], "every round's count includes the held images"
     exported = {Path(f["file_path"]).name for f in json.loads((out / "transforms.json").read_text())["frames"]}
     assert {Path(e.name).name for e in entries[:6]} <= exported
     assert evaluate_poses(entries, scene).registered >= 6
@@ -300,37 +317,62 @@ def test_init_colmap_from_uncalibrated_photos_ends_within_3_percent_of_the_true_
     assert all(abs(e.focal - focal) < 1e-3 for e in read_poses_file(out / "poses_final.txt"))
 
 
+def _watch_training(monkeypatch, watch) -> None:
+    """Calls watch(key, head, plan, trained) before and after every head's training: key 'seed'
+    for the seed's mappings, else the round's name ('round 1', ...)."""
+    from scrpriors.sfm import seeding
+
+    for module, key_of in ((seeding, lambda plan: "seed"), (reconstruct_module, lambda plan: plan.desc.split(" (")[0])):
+        def train_head(head, cache, plan, device, train=module.train_head, key_of=key_of):
+            watch(key_of(plan), head, plan, False)
+            outcome = train(head, cache, plan, device)
+            watch(key_of(plan), head, plan, True)
+            return outcome
+
+        monkeypatch.setattr(module, "train_head", train_head)
+
+
 @pytest.mark.parametrize("start", ["seed", "fresh"])
 def test_round_one_starts_from_the_seed_head_or_a_fresh_one(room, tmp_path, monkeypatch, start):
     import copy
 
     import torch
 
-    from scrpriors.sfm import seeding
-
     heads = {}
 
-    def spy(module, key_of):
-        trained = module.train_head
+    def watch(key, head, plan, trained):
+        if (key, trained) in (("round 1", False), ("seed", True)):
+            heads[key] = copy.deepcopy(head.state_dict())
 
-        def train_head(head, cache, plan, device):
-            key = key_of(plan)
-            if key == "round 1":
-                heads["round 1"] = copy.deepcopy(head.state_dict())
-            outcome = trained(head, cache, plan, device)
-            if key == "seed":
-                heads["seed"] = copy.deepcopy(head.state_dict())
-            return outcome
-
-        monkeypatch.setattr(module, "train_head", train_head)
-
-    spy(seeding, lambda plan: "seed")
-    spy(reconstruct_module, lambda plan: plan.desc.split(" (")[0])
+    _watch_training(monkeypatch, watch)
     args = ["reconstruct", str(room), str(tmp_path / "out"), "--frames", "range:0:8", "--focal-search", "1",
             "--registration-confidence", "0", "--max-rounds", "1", "--round-one-head", start, *TINY_OPTIONS]
     assert main(args) == 0
     same = all(torch.equal(heads["seed"][k], heads["round 1"][k]) for k in heads["seed"])
     assert same == (start == "seed")
+
+
+@pytest.mark.parametrize(
+    ("options", "seed_depth_m", "round_prior"),
+    [(["--seed-without-depth", "far", "--prior", "laplace-wd", "--focal", "250"], None, "LaplaceWassersteinPrior"),
+     (["--prior", "diffusion"], 1.73, "DiffusionPrior")],
+    ids=["far-seed-laplace-wd", "plane-seed-diffusion"],
+)
+def test_the_seed_depth_and_the_rounds_prior_follow_the_options(room, tmp_path, monkeypatch, options,
+                                                                 seed_depth_m, round_prior):
+    """'far' leaves the seed free to ACE's initialisation, 'laplace' pulls it to the prior's plane;
+    the rounds map with the prior `--prior` names; a focal given is kept to the outputs."""
+    plans = {}
+    _watch_training(monkeypatch, lambda key, head, plan, trained: plans.setdefault(key, plan))
+    args = ["reconstruct", str(room), str(tmp_path / "out"), "--frames", "range:0:8", "--focal-search", "1",
+            "--registration-confidence", "0", "--max-rounds", "1", *options, *TINY_OPTIONS]
+    assert main(args) == 0
+    seed = plans["seed"]
+    assert seed.depth_m == seed_depth_m and (seed.prior is None) == (seed_depth_m is None)
+    assert type(plans["round 1"].prior).__name__ == round_prior
+    given = 250.0 if "--focal" in options else load_scene(room).frames[0].intrinsics.fx
+    focals = [e.focal for e in read_poses_file(tmp_path / "out" / "poses_final.txt")]
+    assert focals == pytest.approx([given] * 8, abs=1e-3)
 
 
 @pytest.mark.slow  # three seed mappings, each scored on twelve images

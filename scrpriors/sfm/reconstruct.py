@@ -346,7 +346,7 @@ def reconstruct(
         focal_factor, iterations = state.focal_factor, 0
         registration = run.register_all(head, focal_factor, "final register", points=True, held=state.held_poses())
     final = RoundRecord(state.round + 1, len(run.registered(state)),
-                        int((registration.inliers_n > config.registration_confidence).sum()),
+                        int(run.chosen_n(registration.inliers_n, state.held_n).sum()),
                         run.focal_px(focal_factor), iterations, time.perf_counter() - final_start)
     seconds = state.seconds + final.seconds
     history = state.history + [final]
