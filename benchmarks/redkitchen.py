@@ -6,7 +6,8 @@ folder format (depth registered to RGB), as a user would prepare them. Rows of e
 runs (other priors or encoders) are kept in OUT/results.json and printed with the new ones.
 
     python benchmarks/redkitchen.py [--out runs/redkitchen-b100] [--priors none laplace-nll ...]
-        [--encoder random:0 | dense-sift | FILE] [--iterations N] [--short-side PX] [--cycle-beta1]
+        [--encoder random:0 | dense-sift | FILE] [--iterations N] [--buffer-size N] [--short-side PX]
+        [--data SEQUENCE_FOLDER] [--block N] [--cycle-beta1]
         [--head glace [--global-features MAPPING.npy QUERY.npy]] [--head-width W] [--clusters N] [--seed S]
         [--gate H [H ...]]
 
@@ -50,19 +51,32 @@ PRIORS = ("none", "laplace-nll", "laplace-wd", "rgbd-laplace", "dsac-rgbd", "dif
 DEFAULT_PRIORS = PRIORS[:-1]
 
 
-def prepare(out: Path) -> tuple[Path, Path]:
+def prepare(out: Path, data: Path = DATA, block: int = 100) -> tuple[Path, Path]:
+    """OUT/mapping and OUT/query as ACE split folders: `data`'s frames in alternate blocks of `block`
+    (b100 by default). Existing folders are kept, so that a split written beforehand (the SfM pseudo
+    ground truth's, by pseudo_gt.py) is used as it is."""
     mapping, query = out / "mapping", out / "query"
-    for folder, frames in ((mapping, "blocks:100:even"), (query, "blocks:100:odd")):
+    for folder, frames in ((mapping, f"blocks:{block}:even"), (query, f"blocks:{block}:odd")):
         if not folder.exists():
-            write_ace_split(load_scene(DATA, frames=frames), folder)
+            write_ace_split(load_scene(data, frames=frames), folder)
     return mapping, query
 
 
 def add_mapping_options(parser: argparse.ArgumentParser) -> None:
     """The options every RedKitchen benchmark shares: where its runs go and how it maps."""
     parser.add_argument("--out", type=Path, default=Path("runs/redkitchen-b100"))
+    parser.add_argument(
+        "--data",
+        type=Path,
+        default=DATA,
+        help="the 7-Scenes sequence to split (default: ../shared/data/7scenes-redkitchen); give each its own --out",
+    )
+    parser.add_argument(
+        "--block", type=int, default=100, help="mapping and query frames alternate in blocks of this many (b100)"
+    )
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--iterations", type=int, default=None, help="override the preset's mapping iterations")
+    parser.add_argument("--buffer-size", type=int, default=None, help="override the preset's training buffer")
     parser.add_argument("--short-side", type=int, default=None, help="override the image short side (ACE: 480)")
 
 
@@ -103,13 +117,14 @@ def main() -> None:
     )
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    mapping_folder, query_folder = prepare(args.out)
+    mapping_folder, query_folder = prepare(args.out, args.data, args.block)
     results_path = args.out / "results.json"
     earlier = json.loads(results_path.read_text()) if results_path.is_file() else []
     mapping_scene, query_scene = load_scene(mapping_folder), load_scene(query_folder)
     rows = []
     for prior in args.priors:
         overrides = {"prior": prior, "encoder": args.encoder, "iterations": args.iterations}
+        overrides["buffer_size"] = args.buffer_size
         overrides |= {"short_side": args.short_side, "head": args.head, "clusters": args.clusters}
         overrides |= {"head_width": args.head_width, "seed": args.seed}
         mapping_features, query_features = args.global_features or (None, None)
@@ -123,6 +138,7 @@ def main() -> None:
         beta1 = "cycled" if config.cycle_beta1 else "fixed"
         suffix = ".cycled-beta1" if config.cycle_beta1 else ""
         suffix += "" if config.short_side == SHORT_SIDE else f".short{config.short_side}"
+        suffix += "" if args.buffer_size is None else f".buffer{args.buffer_size}"
         suffix += "" if config.head == "ace" else f".{config.head}"
         suffix += "" if config.head_width == 0 else f".w{config.head_width}"
         descriptor = "pooled" if mapping_features is None else Path(mapping_features).name.split(".")[0]

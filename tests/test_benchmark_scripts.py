@@ -1,0 +1,119 @@
+"""The benchmark scripts run with the options the README shows, on small selections of the real data
+(each as the README runs it, with the budget cut so that a test can afford it)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from scrpriors.data import load_scene
+from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+SMALL_BUDGET = ["--iterations", "30", "--buffer-size", "20000", "--short-side", "240"]
+
+
+def _run(script: str, *args: str) -> str:
+    done = subprocess.run([sys.executable, str(BENCHMARKS / script), *args], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture
+def kitchen_sequence(data_dir, tmp_path) -> Path:
+    """RedKitchen's first 8 frames as a 7-Scenes sequence folder: with --block 4, 4 mapping frames
+    and 4 queries."""
+    source = data_dir / "7scenes-redkitchen"
+    folder = tmp_path / "sequence"
+    folder.mkdir()
+    (folder / "camera-intrinsics.txt").symlink_to(source / "camera-intrinsics.txt")
+    for i in range(8):
+        for part in ("color.jpg", "depth.png", "pose.txt"):
+            (folder / f"frame-{i:06d}.{part}").symlink_to(source / f"frame-{i:06d}.{part}")
+    return folder
+
+
+def test_the_redkitchen_benchmark_maps_and_scores_the_split_of_its_options(kitchen_sequence, tmp_path):
+    out = tmp_path / "out"
+    printed = _run("redkitchen.py", "--out", str(out), "--data", str(kitchen_sequence), "--block", "4",
+                   "--priors", "none", *SMALL_BUDGET)
+    assert len(load_scene(out / "mapping")) == 4 and len(load_scene(out / "query")) == 4
+    (row,) = json.loads((out / "results.json").read_text())
+    assert (row["prior"], row["iterations"], row["buffer_size"], row["short_side"]) == ("none", 30, 20000, 240)
+    assert 0 <= row["5cm5deg"] <= 100
+    assert "| ace | none | poselib |" in printed
+
+
+def test_the_sparse_mapping_benchmark_maps_every_rate_prior_and_seed_asked(kitchen_sequence, tmp_path):
+    out = tmp_path / "out"
+    _run("sparse_mapping.py", "--out", str(out), "--data", str(kitchen_sequence), "--block", "4",
+         "--rates", "2", "--priors", "none", "laplace-wd", "--seed", "1", *SMALL_BUDGET)
+    rows = json.loads((out / "sparse.json").read_text())
+    assert sorted(r["prior"] for r in rows) == ["laplace-wd", "none"]
+    assert all((r["rate"], r["frames"], r["iterations"], r["seed"]) == (2, 2, 30, 1) for r in rows)
+    assert all(r["short_side"] == 240 and r["buffer_size"] == 20000 for r in rows)
+    assert (out / "sparse-2-none-30-seed1-buffer20000-short240.map.pt").is_file()
+
+
+def test_the_reconstruction_benchmark_runs_colmap_on_every_kth_frame(data_dir, tmp_path):
+    """`--every 50 --variants --colmap --colmap-focal`: COLMAP on 20 RedKitchen images, the focal length
+    fixed at 525 px and refined from 0.7 x diagonal (560 px; it ends at 541 px in docs/results.md)."""
+    out = tmp_path / "out"
+    _run("reconstruction.py", "--every", "50", "--variants", "--colmap", "--colmap-focal", "--out", str(out))
+    rows = {r["variant"]: r for r in json.loads((out / "results.json").read_text())}
+    assert set(rows) == {"colmap", "colmap-focal"}
+    assert all(r["frames"] == 20 and r["registered_percent"] >= 80 for r in rows.values())
+    assert rows["colmap"]["focal_px"] == pytest.approx(525.0)
+    assert 510 < rows["colmap-focal"]["focal_px"] < 555
+
+
+@pytest.mark.slow  # renders 100 views at 640x480, then COLMAP on them
+def test_the_reconstruction_benchmark_renders_the_synth_room_it_names(tmp_path):
+    out = tmp_path / "out"
+    _run("reconstruction.py", "--synth", "textureless", "--variants", "--colmap", "--out", str(out))
+    (row,) = json.loads((out / "results.json").read_text())
+    assert (row["scene"], row["frames"], row["variant"]) == ("synth-textureless-3", 100, "colmap")
+    assert row["registered_percent"] < 50, "COLMAP registers about a fifth of this room (docs/results.md)"
+
+
+def test_reconstruction_variants_name_a_prior_and_options_and_refuse_others():
+    reconstruction = _script("reconstruction")
+    assert reconstruction.parse_variant("none-focal") == ("none", {"focal"})
+    assert reconstruction.parse_variant("mono-laplace+focal+colmap") == ("mono-laplace", {"focal", "colmap"})
+    with pytest.raises(argparse.ArgumentTypeError, match="'none\\+fast'"):
+        reconstruction.parse_variant("none+fast")
+    with pytest.raises(argparse.ArgumentTypeError, match="'bogus'"):
+        reconstruction.parse_variant("bogus")
+
+
+@pytest.mark.slow  # a whole reconstruction, at a test's budget
+def test_a_variant_with_focal_and_colmap_reconstructs_uncalibrated_from_colmaps_start(tmp_path, monkeypatch):
+    """'none+focal+colmap' (the variant of issue 32's rows): the scene's calibration is withheld and
+    COLMAP's start seeds the rounds."""
+    from scrpriors.sfm import config as sfm_config
+
+    tiny = {"seed_iterations": 20, "round_iterations": 20, "warmup_iterations": 5, "cooldown_iterations": 5,
+            "final_iterations": 20, "final_pose_wait": 5, "registration_iterations": 20, "batch_size": 256,
+            "augmented_passes": 1, "max_rounds": 1, "registration_confidence": 50}
+    monkeypatch.setitem(sfm_config.PRESETS, "cpu", tiny)
+    config = SynthConfig(mapping_frames=60, query_frames=0, points=1000, layout="rectangle", gaze="around")
+    walk = synthesize_scene(7, tmp_path / "walk", config).mapping
+    scene = load_scene(walk, frames="range:0:24")
+    row = _script("reconstruction").run_variant(scene, "none+focal+colmap", "cpu", 0, tmp_path / "out", False)
+    assert row["seed_depth"] == "colmap" and row["held_from_colmap"] >= 12
+    truth = scene.frames[0].intrinsics.fx
+    assert abs(row["focal_px"] / truth - 1) < 0.03, f"{row['focal_px']:.1f} px against {truth:.1f}"
+    assert row["registered_percent"] >= 50
