@@ -80,6 +80,19 @@ def add_mapping_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--short-side", type=int, default=None, help="override the image short side (ACE: 480)")
 
 
+def check_mapping_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuses add_mapping_options' bad values (with the settings' own wording) before a folder is written."""
+    if not args.data.is_dir():
+        parser.error(f"--data {args.data}: no such folder; give a 7-Scenes sequence folder")
+    if args.block < 1:
+        parser.error(f"--block must be at least 1; got {args.block}")
+    try:
+        config_from_preset(args.preset, iterations=args.iterations, buffer_size=args.buffer_size,
+                           short_side=args.short_side)
+    except ValueError as error:
+        parser.error(str(error))
+
+
 def add_gate_options(parser: argparse.ArgumentParser) -> None:
     """How an ensemble map is localized: once per --gate value."""
     parser.add_argument(
@@ -116,6 +129,7 @@ def main() -> None:
         help="--head glace's descriptors from these files (default: pooled from the encoder)",
     )
     args = parser.parse_args()
+    check_mapping_options(parser, args)
     logging.basicConfig(level=logging.WARNING)
     mapping_folder, query_folder = prepare(args.out, args.data, args.block)
     results_path = args.out / "results.json"

@@ -17,7 +17,7 @@ import json
 import logging
 import time
 
-from redkitchen import add_mapping_options, prepare
+from redkitchen import add_mapping_options, check_mapping_options, prepare
 
 from scrpriors.atomic import write_text_atomically
 from scrpriors.data import load_scene
@@ -44,6 +44,7 @@ def main() -> None:
     parser.add_argument("--priors", nargs="+", default=list(PRIORS), choices=PRIORS)
     parser.add_argument("--seed", type=int, default=0, help="mapping seed, to see how much a row moves between runs")
     args = parser.parse_args()
+    check_mapping_options(parser, args)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     mapping_folder, query_folder = prepare(args.out, args.data, args.block)
     query = load_scene(query_folder)

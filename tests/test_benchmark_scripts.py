@@ -68,6 +68,24 @@ def test_the_sparse_mapping_benchmark_maps_every_rate_prior_and_seed_asked(kitch
     assert (out / "sparse-2-none-30-seed1-buffer20000-short240.map.pt").is_file()
 
 
+@pytest.mark.parametrize(
+    ("script", "bad", "named"),
+    [
+        ("redkitchen.py", ["--data", "no-such-sequence"], "--data no-such-sequence: no such folder"),
+        ("redkitchen.py", ["--block", "0"], "--block must be at least 1"),
+        ("sparse_mapping.py", ["--buffer-size", "0"], "--buffer-size must be at least 1"),
+        ("sparse_mapping.py", ["--short-side", "10"], "--short-side must be at least 64"),
+    ],
+)
+def test_the_mapping_benchmarks_refuse_bad_options_before_writing_anything(script, bad, named, tmp_path):
+    out = tmp_path / "out"
+    folder = ["--data", str(tmp_path)]  # a folder, so that only the option under test is bad
+    done = subprocess.run([sys.executable, str(BENCHMARKS / script), "--out", str(out), *folder, *bad],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 2 and named in done.stderr and "Traceback" not in done.stderr
+    assert not out.exists()
+
+
 def test_the_reconstruction_benchmark_runs_colmap_on_every_kth_frame(data_dir, tmp_path):
     """`--every 50 --variants --colmap --colmap-focal`: COLMAP on 20 RedKitchen images, the focal length
     fixed at 525 px and refined from 0.7 x diagonal (560 px; it ends at 541 px in docs/results.md)."""
