@@ -23,6 +23,12 @@ images (rows 'colmap-exhaustive', 'colmap-focal-exhaustive').
 Registration counts images with more than 1000 inliers (the paper's criterion;
 COLMAP: images in its largest model). Rows accumulate in OUT/results.json (re-running a
 (scene, frames, variant, preset, seed) replaces its row).
+
+Where a variant and a COLMAP row of the same images and seed have both run (in this call or an
+earlier one into OUT), a second table compares them on the views both register: how many, how
+many only one of them registers, and each one's ATE over the shared views alone (an ATE over
+different view sets ranks a method down for adding views a few centimetres off). It is written
+to OUT/shared_views.json.
 """
 
 from __future__ import annotations
@@ -50,12 +56,14 @@ from scrpriors.sfm.colmap_start import poses_of_model, run_pycolmap
 from scrpriors.sfm.config import config_from_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.outputs import POSES_FILE
-from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, read_poses_file
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, read_poses_file, write_poses_file
 from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 OPTIONS = ("focal", "network", "far", "colmap")
 ALIASES = {"none-focal": "none+focal", "none-far": "none+far"}
+COLMAP_POSES_FILE = "poses.txt"
+"""A COLMAP row's poses in its run folder (the pose file's format; confidence 1 for an image in its model)."""
 
 
 def parse_variant(variant: str) -> tuple[str, set[str]]:
@@ -152,7 +160,57 @@ def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str, seed:
         PoseEntry(f.name, np.linalg.inv(world_to_cam_n44[i]), focal, int(registered_n[i]))
         for i, f in enumerate(scene.frames)
     ]
+    write_poses_file(out / COLMAP_POSES_FILE, entries)
     return _row(evaluate_poses(entries, scene, 0), minutes) | {"rounds": 0, "focal_px": focal}
+
+
+def run_folder(out: Path, scene_name: str, frames: int, variant: str, seed: int) -> Path:
+    """Where a row's run writes: OUT/[SCENE-]FRAMES-VARIANT-SEED (RedKitchen's rows without the scene)."""
+    prefix = f"{frames}" if scene_name == "redkitchen" else f"{scene_name}-{frames}"
+    return out / f"{prefix}-{variant}-{seed}"
+
+
+def _registered_entries(out: Path, row: dict) -> list[PoseEntry] | None:
+    """The registered images of a row's run folder (None where the folder is gone); COLMAP's rows
+    mark an image in its model with confidence 1."""
+    is_colmap = row["variant"].startswith("colmap")
+    folder = run_folder(out, row.get("scene", "redkitchen"), row["frames"], row["variant"], row["seed"])
+    path = folder / (COLMAP_POSES_FILE if is_colmap else POSES_FILE)
+    if not path.is_file():
+        return None
+    threshold = 0 if is_colmap else PAPER_MIN_CONFIDENCE
+    return [e for e in read_poses_file(path) if e.registered(threshold)]
+
+
+def shared_view_rows(rows: list[dict], out: Path, scene_name: str, scene: Scene) -> list[dict]:
+    """Each variant of `scene_name` against each COLMAP row of the same images and seed, on the
+    views both register (at least 3, for the alignment)."""
+    here = [r for r in rows if r.get("scene", "redkitchen") == scene_name and r["frames"] == len(scene)]
+    compared = []
+    for variant in (r for r in here if not r["variant"].startswith("colmap")):
+        for colmap in (r for r in here if r["variant"].startswith("colmap") and r["seed"] == variant["seed"]):
+            ours, theirs = _registered_entries(out, variant), _registered_entries(out, colmap)
+            if ours is None or theirs is None:
+                continue
+            shared = {e.name for e in ours} & {e.name for e in theirs}
+            if len(shared) < 3:
+                continue
+            ate_cm = [100 * evaluate_poses([e for e in entries if e.name in shared], scene, 0).ate_rmse_m
+                      for entries in (ours, theirs)]
+            compared.append({"scene": scene_name, "frames": len(scene), "seed": variant["seed"],
+                             "variant": variant["variant"], "colmap": colmap["variant"], "shared": len(shared),
+                             "variant_only": len(ours) - len(shared), "colmap_only": len(theirs) - len(shared),
+                             "variant_ate_cm": ate_cm[0], "colmap_ate_cm": ate_cm[1]})
+    return compared
+
+
+def _shared_table(compared: list[dict]) -> str:
+    lines = ["| scene | images | seed | variant | against | both register | variant only | COLMAP only "
+             "| variant's ATE cm on the shared | COLMAP's ATE cm on the shared |", "|---" * 10 + "|"]
+    lines += [f"| {c['scene']} | {c['frames']} | {c['seed']} | {c['variant']} | {c['colmap']} | {c['shared']} "
+              f"| {c['variant_only']} | {c['colmap_only']} | {c['variant_ate_cm']:.1f} | {c['colmap_ate_cm']:.1f} |"
+              for c in compared]
+    return "\n".join(lines)
 
 
 def _table(rows: list[dict]) -> str:
@@ -209,19 +267,19 @@ def main() -> None:
         scene_name, scene = synth_scene(args.synth, args.out)
     else:
         scene_name, scene = "redkitchen", load_scene(DATA, frames=f"every:{args.every}")
-    prefix = f"{len(scene)}" if scene_name == "redkitchen" else f"{scene_name}-{len(scene)}"
     results_path = args.out / "results.json"
     rows = json.loads(results_path.read_text()) if results_path.is_file() else []
     runs = [
-        (v, lambda v=v: run_variant(scene, v, args.preset, args.seed, args.out / f"{prefix}-{v}-{args.seed}",
-                                         args.resume))
+        (v, lambda v=v: run_variant(scene, v, args.preset, args.seed,
+                                    run_folder(args.out, scene_name, len(scene), v, args.seed), args.resume))
         for v in args.variants
     ]
     matching = "" if args.colmap_matching == "sequential" else "-exhaustive"
     for wanted, name, refine in ((args.colmap, "colmap", False), (args.colmap_focal, "colmap-focal", True)):
         if wanted:
             runs.append((name + matching, lambda name=name, refine=refine: run_colmap(
-                scene, args.out / f"{prefix}-{name}{matching}-{args.seed}", refine, args.colmap_matching, args.seed)))
+                scene, run_folder(args.out, scene_name, len(scene), name + matching, args.seed), refine,
+                args.colmap_matching, args.seed)))
     for variant, run in runs:
         row = {
             "scene": scene_name,
@@ -234,6 +292,10 @@ def main() -> None:
         write_text_atomically(results_path, json.dumps(rows, indent=1) + "\n")
         print(_table([row]))
     print(_table(rows))
+    compared = shared_view_rows(rows, args.out, scene_name, scene)
+    if compared:
+        write_text_atomically(args.out / "shared_views.json", json.dumps(compared, indent=1) + "\n")
+        print(_shared_table(compared))
 
 
 if __name__ == "__main__":

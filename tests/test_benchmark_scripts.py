@@ -14,6 +14,7 @@ import pytest
 
 from scrpriors.data import load_scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
+from scrpriors.sfm.poses_file import PoseEntry, read_poses_file, write_poses_file
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 SMALL_BUDGET = ["--iterations", "30", "--buffer-size", "20000", "--short-side", "240"]
@@ -96,6 +97,38 @@ def test_the_reconstruction_benchmark_runs_colmap_on_every_kth_frame(data_dir, t
     assert all(r["frames"] == 20 and r["registered_percent"] >= 80 for r in rows.values())
     assert rows["colmap"]["focal_px"] == pytest.approx(525.0)
     assert 510 < rows["colmap-focal"]["focal_px"] < 555
+    registered = [e for e in read_poses_file(out / "20-colmap-0" / "poses.txt") if e.registered(0)]
+    assert len(registered) == round(20 * rows["colmap"]["registered_percent"] / 100)
+
+
+def test_the_reconstruction_benchmark_compares_a_variant_with_colmap_on_the_views_both_register(tmp_path):
+    """A variant that registers two views more than COLMAP, one of them 30 cm off: on the views both
+    register its ATE is COLMAP's, and the two it alone registers are counted, not averaged in."""
+    reconstruction = _script("reconstruction")
+    config = SynthConfig(width=80, height=60, mapping_frames=10, query_frames=0, points=100, layout="rectangle")
+    scene = load_scene(synthesize_scene(1, tmp_path / "room", config).mapping)
+    variant, colmap = [], []
+    for i, frame in enumerate(scene.frames):
+        cam_to_world = frame.cam_to_world.copy()
+        cam_to_world[:3, 3] *= 2.0  # another scale, as a reconstruction's
+        if i == 8:
+            cam_to_world[0, 3] += 0.6
+        variant.append(PoseEntry(frame.name, cam_to_world, 525.0, 10 if i == 9 else 2000))
+        colmap.append(PoseEntry(frame.name, frame.cam_to_world, 525.0, int(i < 7)))
+    out = tmp_path / "out"
+    for name, seed, entries, file in (("none+colmap", 0, variant, "poses_final.txt"),
+                                      ("colmap-exhaustive", 0, colmap, "poses.txt"),
+                                      ("colmap-focal-exhaustive", 1, colmap, "poses.txt")):
+        folder = reconstruction.run_folder(out, "redkitchen", len(scene), name, seed)
+        folder.mkdir(parents=True)
+        write_poses_file(folder / file, entries)
+    rows = [{"scene": "redkitchen", "frames": len(scene), "variant": v, "seed": s}
+            for v, s in (("none+colmap", 0), ("colmap-exhaustive", 0), ("colmap-focal-exhaustive", 1))]
+    (compared,) = reconstruction.shared_view_rows(rows, out, "redkitchen", scene)
+    assert (compared["colmap"], compared["shared"], compared["variant_only"], compared["colmap_only"]) == (
+        "colmap-exhaustive", 7, 2, 0)
+    assert compared["variant_ate_cm"] == pytest.approx(0, abs=0.01)
+    assert compared["colmap_ate_cm"] == pytest.approx(0, abs=0.01)
 
 
 @pytest.mark.slow  # renders 100 views at 640x480, then COLMAP on them
