@@ -170,10 +170,14 @@ def run_folder(out: Path, scene_name: str, frames: int, variant: str, seed: int)
     return out / f"{prefix}-{variant}-{seed}"
 
 
+def _is_colmap(variant: str) -> bool:
+    return variant.startswith("colmap")
+
+
 def _registered_entries(out: Path, row: dict) -> list[PoseEntry] | None:
     """The registered images of a row's run folder (None where the folder is gone); COLMAP's rows
     mark an image in its model with confidence 1."""
-    is_colmap = row["variant"].startswith("colmap")
+    is_colmap = _is_colmap(row["variant"])
     folder = run_folder(out, row.get("scene", "redkitchen"), row["frames"], row["variant"], row["seed"])
     path = folder / (COLMAP_POSES_FILE if is_colmap else POSES_FILE)
     if not path.is_file():
@@ -186,12 +190,10 @@ def shared_view_rows(rows: list[dict], out: Path, scene_name: str, scene: Scene)
     """Each variant of `scene_name` against each COLMAP row of the same images and seed, on the
     views both register (at least 3, for the alignment)."""
     here = [r for r in rows if r.get("scene", "redkitchen") == scene_name and r["frames"] == len(scene)]
+    loaded = [(r, entries) for r in here if (entries := _registered_entries(out, r)) is not None]
     compared = []
-    for variant in (r for r in here if not r["variant"].startswith("colmap")):
-        for colmap in (r for r in here if r["variant"].startswith("colmap") and r["seed"] == variant["seed"]):
-            ours, theirs = _registered_entries(out, variant), _registered_entries(out, colmap)
-            if ours is None or theirs is None:
-                continue
+    for variant, ours in ((r, e) for r, e in loaded if not _is_colmap(r["variant"])):
+        for colmap, theirs in ((r, e) for r, e in loaded if _is_colmap(r["variant"]) and r["seed"] == variant["seed"]):
             shared = {e.name for e in ours} & {e.name for e in theirs}
             if len(shared) < 3:
                 continue
@@ -285,7 +287,7 @@ def main() -> None:
             "scene": scene_name,
             "frames": len(scene),
             "variant": variant,
-            "preset": args.preset if not variant.startswith("colmap") else "-",
+            "preset": args.preset if not _is_colmap(variant) else "-",
             "seed": args.seed,
         } | run()
         rows = [r for r in rows if _key(r) != _key(row)] + [row]
