@@ -53,10 +53,16 @@ from scrpriors.eval.pose_evaluation import evaluate_poses
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.resumable import work_folder_of
 from scrpriors.sfm.colmap_start import poses_of_model, run_pycolmap
-from scrpriors.sfm.config import config_from_preset
+from scrpriors.sfm.config import ReconstructConfig, config_from_preset
 from scrpriors.sfm.inputs import prepare_input
 from scrpriors.sfm.outputs import POSES_FILE
-from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, PoseEntry, read_poses_file, write_poses_file
+from scrpriors.sfm.poses_file import (
+    PAPER_MIN_CONFIDENCE,
+    RECORD_FILE,
+    PoseEntry,
+    read_poses_file,
+    write_poses_file,
+)
 from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
@@ -140,7 +146,9 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
     evaluation = evaluate_poses(entries, scene, PAPER_MIN_CONFIDENCE)
     return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal,
                                         "seed_depth": "colmap" if init == "colmap" else seeding,
-                                        "held_from_colmap": sum(e.held for e in entries)}
+                                        "held_from_colmap": sum(e.held for e in entries),
+                                        "released_from_colmap": json.loads((out / RECORD_FILE).read_text())[
+                                            "released_from_colmap"]}
 
 
 def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str, seed: int) -> dict:
@@ -153,7 +161,8 @@ def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str, seed:
         k = initial_intrinsics(k.width, k.height)
     start = time.perf_counter()
     model, names = run_pycolmap([f.image_path for f in scene.frames], k, out, refine_focal,
-                                exhaustive=matching == "exhaustive", seed=seed)
+                                exhaustive=matching == "exhaustive",
+                                matching_threads=ReconstructConfig().colmap_matching_threads, seed=seed)
     minutes = (time.perf_counter() - start) / 60
     world_to_cam_n44, registered_n, focal = poses_of_model(model, names, len(scene.frames), 1.0, k.fx)
     entries = [

@@ -211,7 +211,7 @@ def test_colmap_start_registers_a_textured_room_at_metric_scale(room, tmp_path):
     scene = load_scene(room, frames="range:0:12")
     truth = np.stack([f.cam_to_world for f in scene.frames])
     median_depth = float(np.median([np.median(f.load_depth_m()) for f in scene.frames]))
-    start = colmap_start(prepare_input(scene), tmp_path / "colmap", False, None, median_depth, seed=0)
+    start = colmap_start(prepare_input(scene), tmp_path / "colmap", False, None, median_depth, 1, seed=0)
     assert start.registered_n.sum() >= 6, "SIFT finds too little in these renders for all 12 (COLMAP: 8 of 12)"
     centres = np.stack([np.linalg.inv(m)[:3, 3] for m in start.world_to_cam_n44[start.registered_n]])
     # COLMAP places a few of these renders wrongly (repeated texture); the others fix the scale.
@@ -225,7 +225,7 @@ def test_colmap_start_is_the_same_for_the_same_seed(room, tmp_path):
 
     inputs = prepare_input(load_scene(room, frames="range:0:12"))
     # Unseeded, COLMAP's RANSAC drew from the clock: which of these renders it placed, and where, varied.
-    first, second = (colmap_start(inputs, tmp_path / f"colmap-{run}", False, None, 1.0, seed=3) for run in range(2))
+    first, second = (colmap_start(inputs, tmp_path / f"colmap-{run}", False, None, 1.0, 1, seed=3) for run in range(2))
     assert first.registered_n.sum() >= 6
     assert (first.registered_n == second.registered_n).all()
     # COLMAP's world frame may still differ between runs (its gauge), the cameras relative to each other not.
@@ -247,18 +247,95 @@ def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):
     assert len(entries) == 12 and sum(e.confidence > 0 for e in entries) >= 12 - rounds[0]["registered"]
 
 
-def test_the_seed_option_seeds_colmaps_start(room, tmp_path, monkeypatch, capsys):
-    seeds = []
+def test_the_seed_and_matching_threads_options_reach_colmaps_start(room, tmp_path, monkeypatch, capsys):
+    calls = []
 
     def colmap_start(*args):
-        seeds.append(args[-1])
+        calls.append(args[-2:])
         raise RuntimeError("stopped after COLMAP's start")
 
     monkeypatch.setattr(reconstruct_module, "colmap_start", colmap_start)
     args = ["reconstruct", str(room), str(tmp_path / "out"), "--frames", "range:0:8", "--init", "colmap",
             "--seed", "5", *TINY_OPTIONS]
     assert main(args) == 2 and "stopped after COLMAP's start" in capsys.readouterr().err
-    assert seeds == [5], "--seed seeds COLMAP's RANSAC too"
+    assert main(args + ["--colmap-matching-threads", "0"]) == 2
+    assert calls == [(1, 5), (0, 5)], "--seed seeds COLMAP's RANSAC too; its matching runs on one thread unless told"
+
+
+def _exact_predictions(frames):
+    """A stand-in for predict_coordinates: every 8th pixel's true scene coordinate (rendered depth,
+    true pose), found by the image it is given."""
+    by_image = {}
+    for frame in frames:
+        k = frame.intrinsics
+        depth_hw = frame.load_depth_m()
+        v, u = (a.ravel() for a in np.mgrid[4:k.height:8, 4:k.width:8])
+        z = depth_hw[v, u]
+        u, v, z = u[z > 0], v[z > 0], z[z > 0]
+        cam_n4 = np.stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z, np.ones_like(z)], 1)
+        coords_n3 = (cam_n4 @ frame.cam_to_world.T)[:, :3]
+        by_image[frame.load_rgb().tobytes()] = (np.stack([u, v], 1).astype(float), coords_n3, k)
+    return lambda encoder, head, rgb, *args: by_image[rgb.tobytes()]
+
+
+def _misplaced(world_to_cam: np.ndarray) -> np.ndarray:
+    """The pose turned 40 degrees about its optical axis and moved 40 cm: a view SIFT put elsewhere."""
+    from scrpriors.geometry import rotation_about_z
+
+    turned = rotation_about_z(np.radians(40))
+    turned[:3, 3] = [0.4, 0, 0]
+    return turned @ world_to_cam
+
+
+def test_a_held_pose_the_map_contradicts_is_released_unless_the_map_contradicts_most(room, monkeypatch):
+    """COLMAP misplaces a view now and then (a plain or repeated wall): a map that places it
+    elsewhere with more inliers releases it; a map that contradicts most held poses is in doubt."""
+    import torch
+
+    from scrpriors.localize.ransac import RansacConfig
+    from scrpriors.sfm import registration
+
+    frames = list(load_scene(room, frames="range:0:12").frames)
+    monkeypatch.setattr(registration, "predict_coordinates", _exact_predictions(frames))
+    truth_n44 = np.linalg.inv(np.stack([f.cam_to_world for f in frames]))
+
+    def register(held_n44, min_inliers=100):
+        check = registration.HeldCheck(10.0, 0.2, min_inliers)
+        return registration.register_images(None, torch.nn.Identity(), frames, 1.0, RansacConfig(seed=1),
+                                            torch.device("cpu"), held_world_to_cam=dict(enumerate(held_n44)),
+                                            check=check)
+
+    held_n44 = truth_n44.copy()
+    held_n44[5] = _misplaced(truth_n44[5])
+    result = register(held_n44)
+    assert result.released == [5], "the misplaced view alone, not its right neighbours"
+    np.testing.assert_allclose(result.world_to_cam_n44[5], truth_n44[5], atol=1e-3)
+    np.testing.assert_array_equal(result.world_to_cam_n44[:5], truth_n44[:5])
+    assert register(held_n44, min_inliers=10**6).released == [], "too few inliers to contradict"
+    assert register(np.stack([_misplaced(m) for m in truth_n44[:6]] + list(truth_n44[6:]))).released == []
+
+
+def test_init_colmap_writes_a_released_pose_as_registered_by_ransac(room, tmp_path, monkeypatch):
+    from scrpriors.sfm import registration
+    from scrpriors.sfm.colmap_start import ColmapStart
+
+    scene = load_scene(room, frames="range:0:12")
+    monkeypatch.setattr(registration, "predict_coordinates", _exact_predictions(scene.frames))
+    world_to_cam_n44 = np.linalg.inv(np.stack([f.cam_to_world for f in scene.frames]))
+    world_to_cam_n44[5] = _misplaced(world_to_cam_n44[5])
+    colmap = ColmapStart(world_to_cam_n44, np.ones(12, bool), scene.frames[0].intrinsics.fx)
+    monkeypatch.setattr(reconstruct_module, "colmap_start", lambda *args: colmap)
+    name = scene.frames[5].name
+    for release, out in ((["--release-held"], tmp_path / "released"), (["--no-release-held"], tmp_path / "kept")):
+        args = ["reconstruct", str(room), str(out), "--frames", "range:0:12", "--init", "colmap", *release,
+                *TINY_OPTIONS]
+        assert main(args) == 0
+    record = json.loads((tmp_path / "released" / "reconstruction.json").read_text())
+    assert record["released_from_colmap"] == [name] and name not in record["held_from_colmap"]
+    assert not read_poses_file(tmp_path / "released" / "poses_final.txt")[5].held
+    assert "Released from COLMAP's poses (1)" in (tmp_path / "released" / "summary.md").read_text()
+    assert json.loads((tmp_path / "kept" / "reconstruction.json").read_text())["released_from_colmap"] == []
+    assert read_poses_file(tmp_path / "kept" / "poses_final.txt")[5].held
 
 
 def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
@@ -276,8 +353,9 @@ def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
                         lambda *args: ColmapStart(world_to_cam_n44, held, focal))
     out = tmp_path / "out"
     # No 320x240 image reaches 5000 inliers: the rounds map the held images alone.
+    # A 300-iteration head is no judge of COLMAP's poses (--release-held is tested above).
     args = ["reconstruct", str(room), str(out), "--frames", "range:0:12", "--init", "colmap", "--refine-focal",
-            "--registration-confidence", "5000", *TINY_OPTIONS, "--round-iterations", "300",
+            "--no-release-held", "--registration-confidence", "5000", *TINY_OPTIONS, "--round-iterations", "300",
             "--final-iterations", "300"]
     assert main(args) == 0
     entries = read_poses_file(out / "poses_final.txt")

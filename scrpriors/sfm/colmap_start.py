@@ -76,11 +76,12 @@ def _metric_scale(model, names: dict[str, int], inputs: ReconstructionInput, dep
 
 
 def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, refine_focal: bool,
-                 exhaustive: bool, seed: int) -> tuple[object | None, dict[str, int]]:
+                 exhaustive: bool, matching_threads: int, seed: int) -> tuple[object | None, dict[str, int]]:
     """pycolmap's SIFT structure-from-motion on the images, in `folder` (a scratch folder, replaced):
-    SIMPLE_PINHOLE starting at `intrinsics`, every pair matched or neighbours in the given order,
-    incremental mapping, every RANSAC of matching and mapping drawn from `seed`. Returns the model
-    with the most images (None if none) and the index of each image by its name in the model."""
+    SIMPLE_PINHOLE starting at `intrinsics`, every pair matched or neighbours in the given order on
+    `matching_threads` threads (0: all), incremental mapping, every RANSAC of matching and mapping
+    drawn from `seed`. Returns the model with the most images (None if none) and the index of each
+    image by its name in the model."""
     import pycolmap
 
     if folder.exists():
@@ -102,8 +103,12 @@ def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, 
     # (76 and 84 of the same 100 views).
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = seed
+    # Seeded, matching on several threads still placed a view differently between calls (docs/results.md,
+    # "Why pycolmap seeded varies"); on one thread every call gave the same model.
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = matching_threads or -1
     match = pycolmap.match_exhaustive if exhaustive else pycolmap.match_sequential
-    match(database, verification_options=verification, device=pycolmap.Device.cpu)
+    match(database, matching_options=matching, verification_options=verification, device=pycolmap.Device.cpu)
     options = pycolmap.IncrementalPipelineOptions(ba_refine_focal_length=refine_focal, ba_refine_principal_point=False,
                                                   random_seed=seed)
     options.mapper.random_seed = seed
@@ -130,12 +135,14 @@ def poses_of_model(model, names: dict[str, int], count: int, scale: float,
 
 
 def colmap_start(inputs: ReconstructionInput, folder: Path, refine_focal: bool,
-                 depth_network: DepthNetwork | None, fallback_depth_m: float, seed: int) -> ColmapStart:
-    """Run pycolmap (its RANSAC seeded by `seed`) on the images in `folder` (a scratch folder,
-    replaced) and return its metric poses."""
+                 depth_network: DepthNetwork | None, fallback_depth_m: float, matching_threads: int,
+                 seed: int) -> ColmapStart:
+    """Run pycolmap (its RANSAC seeded by `seed`, matching on `matching_threads`) on the images in
+    `folder` (a scratch folder, replaced) and return its metric poses."""
     k = inputs.frames[0].intrinsics
     model, names = run_pycolmap([f.image_path for f in inputs.frames], k, folder, refine_focal,
-                                exhaustive=len(inputs) <= EXHAUSTIVE_UP_TO, seed=seed)
+                                exhaustive=len(inputs) <= EXHAUSTIVE_UP_TO, matching_threads=matching_threads,
+                                seed=seed)
     if model is None:
         logger.warning("COLMAP registered no image; the rounds start from nothing")
         return ColmapStart(*poses_of_model(None, names, len(inputs), 1.0, k.fx))

@@ -66,6 +66,25 @@ class ReconstructConfig:
         "registers what it can and its poses and focal are kept; the rounds add the images it left out)",
         choices=INITS,
     )
+    release_held: bool = setting(
+        True,
+        "with --init colmap, release a pose held from COLMAP that RANSAC on the final map contradicts (more "
+        "inliers, at least --release-held-inliers, at a pose --release-held-deg or --release-held-m away): it keeps "
+        "RANSAC's pose and counts by its inliers like any other image",
+    )
+    release_held_inliers: int = setting(100, "least inliers of a RANSAC pose that contradicts a held pose", minimum=1)
+    release_held_deg: float = setting(10.0, "rotation between RANSAC's and a held pose that contradicts it, degrees",
+                                      above=0)
+    release_held_m: float = setting(
+        0.2, "distance between RANSAC's and a held pose's camera centres that contradicts it, metres (the model is "
+        "scaled to metric)", above=0,
+    )
+    colmap_matching_threads: int = setting(
+        1,
+        "threads of COLMAP's feature matching (--init colmap); 1 gives the same start at the same --seed, more (0: "
+        "all cores) match faster but may place a view differently between calls",
+        minimum=0,
+    )
     seed_candidates: int = setting(5, "candidate seed images, each mapped alone and scored", minimum=1)
     seed_scoring_images: int = setting(1000, "images registered to score a seed candidate", minimum=1)
     seed_iterations: int = setting(10_000, "most iterations to map a seed image", minimum=1)

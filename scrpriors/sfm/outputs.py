@@ -47,6 +47,7 @@ def _summary(
     registered_n: np.ndarray,
     inliers_n: np.ndarray,
     held_n: np.ndarray,
+    released: list[str],
     focal: float,
     history: list[RoundRecord],
     points: int,
@@ -68,6 +69,10 @@ def _summary(
         lines += [f"{int(held_n.sum())} poses held from COLMAP's start, registered by COLMAP ({covered} of them with "
                   f"more than {PAPER_MIN_CONFIDENCE} inliers against the final map); the others were registered by "
                   f"RANSAC against the map. {RECORD_FILE} names them (`held_from_colmap`).", ""]
+    if released:
+        lines += [f"Released from COLMAP's poses ({len(released)}): RANSAC on the final map found more inliers at a "
+                  f"pose far from COLMAP's (--release-held), so these keep RANSAC's pose and count by their inliers: "
+                  f"{', '.join(released)} (`released_from_colmap` in {RECORD_FILE}).", ""]
     if registered_n.sum() <= 1:
         what = "No image registered" if registered_n.sum() == 0 else "Only one image registered"
         lines += [f"**{what}**: the poses file lists every image with its best pose and inlier count.", ""]
@@ -95,7 +100,9 @@ def write_outputs(
     history: list[RoundRecord],
     held_n: np.ndarray,
 ) -> None:
-    """`held_n` (N,) bool: the images whose pose was held from COLMAP's start, not registered by RANSAC."""
+    """`held_n` (N,) bool: the images whose pose was held from COLMAP's start, not registered by RANSAC;
+    the ones `registration` released are not among them."""
+    released = [inputs.frames[i].name for i in registration.released]
     # Exported and counted: the paper's registered images, not the rounds' training selection.
     registered_n = is_registered(registration.inliers_n, held=held_n)
     rng = np.random.default_rng(config.seed)
@@ -131,7 +138,7 @@ def write_outputs(
                     [100 * r.registered / len(inputs) for r in history], [r.focal for r in history])
         focal = inputs.frames[0].intrinsics.fx * focal_factor
         write_text_atomically(staging / "summary.md",
-                              _summary(inputs, registered_n, registration.inliers_n, held_n, focal, history,
+                              _summary(inputs, registered_n, registration.inliers_n, held_n, released, focal, history,
                                        len(cloud_n3), config.registration_confidence))
         write_text_atomically(staging / RECORD_FILE, json.dumps(
             {"images": len(inputs), "registered": int(registered_n.sum()),
@@ -139,4 +146,5 @@ def write_outputs(
              "round_selection_min_inliers": config.registration_confidence,
              "focal_px": focal,
              "held_from_colmap": [inputs.frames[i].name for i in np.flatnonzero(held_n)],
+             "released_from_colmap": released,
              "rounds": [asdict(r) for r in history]}, indent=2) + "\n")

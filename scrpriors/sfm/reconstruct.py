@@ -38,7 +38,7 @@ from scrpriors.sfm.features import MEASURED, FeatureCache, build_feature_cache
 from scrpriors.sfm.inputs import ReconstructionInput
 from scrpriors.sfm.outputs import write_outputs
 from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, is_registered
-from scrpriors.sfm.registration import Registration, register_images, with_focal_factor
+from scrpriors.sfm.registration import HeldCheck, Registration, register_images, with_focal_factor
 from scrpriors.sfm.rounds import RoundRecord, rounds_over
 from scrpriors.sfm.schedule import OneCycle, WarmupCooldown
 from scrpriors.sfm.seeding import ROUND_TAU, choose_seed, search_focal
@@ -166,6 +166,15 @@ class _Reconstruction:
         return register_images(self.encoder, head, list(self.inputs.frames), focal_factor, self.ransac,
                                self.device, desc, within, held)
 
+    def register_final(self, head: Head, focal_factor: float, held: dict[int, np.ndarray]) -> Registration:
+        """The outputs' registration: with each image's points, the held poses checked (--release-held)."""
+        config = self.config
+        check = None
+        if config.release_held and held:
+            check = HeldCheck(config.release_held_deg, config.release_held_m, config.release_held_inliers)
+        return register_images(self.encoder, head, list(self.inputs.frames), focal_factor, self.ransac,
+                               self.device, "final register", config.point_cloud_error_px, held, check)
+
     def _depth(self, images: list[int]) -> torch.Tensor | None:
         if self.cache.depth_n2 is None or not self.inputs.has_depth:
             return None
@@ -238,7 +247,8 @@ def _colmap_state(run: _Reconstruction, folder: Path, depth_network: DepthNetwor
     """The state COLMAP's registration gives, in place of the seed; None (seed instead) when
     it registers fewer than two images."""
     config = run.config
-    colmap = colmap_start(run.inputs, folder, run.refine_focal, depth_network, config.laplace_mu, config.seed)
+    colmap = colmap_start(run.inputs, folder, run.refine_focal, depth_network, config.laplace_mu,
+                          config.colmap_matching_threads, config.seed)
     registered = colmap.registered_n
     if registered.sum() < 2:
         logger.warning("COLMAP registered %d image(s): seeding as ACE0 does instead", registered.sum())
@@ -299,7 +309,7 @@ def _final_refit(run: _Reconstruction, state: _State) -> tuple[Head, float, Regi
                     config.final_pose_wait, config.seed * 1000 + 999, f"final refit ({len(images)} images)")
     outcome = train_head(head, run.cache, plan, run.device)
     focal_factor = state.focal_factor * outcome.focal_factor
-    registration = run.register_all(head, focal_factor, "final register", points=True, held=state.held_poses())
+    registration = run.register_final(head, focal_factor, state.held_poses())
     return head, focal_factor, registration, outcome.iterations
 
 
@@ -344,15 +354,21 @@ def reconstruct(
         head = Head(torch.zeros(3)).to(device)
         head.load_state_dict(state.head)
         focal_factor, iterations = state.focal_factor, 0
-        registration = run.register_all(head, focal_factor, "final register", points=True, held=state.held_poses())
+        registration = run.register_final(head, focal_factor, state.held_poses())
+    held_n = state.held_n.copy()
+    held_n[registration.released] = False
+    if registration.released:
+        logger.warning("%d pose(s) held from COLMAP released: RANSAC on the final map contradicts them "
+                       "(--release-held): %s", len(registration.released),
+                       ", ".join(inputs.frames[i].name for i in registration.released))
     final = RoundRecord(state.round + 1, len(run.registered(state)),
-                        int(run.chosen_n(registration.inliers_n, state.held_n).sum()),
+                        int(run.chosen_n(registration.inliers_n, held_n).sum()),
                         run.focal_px(focal_factor), iterations, time.perf_counter() - final_start)
     seconds = state.seconds + final.seconds
     history = state.history + [final]
-    write_outputs(out, inputs, registration, focal_factor, head, identity, config, history, state.held_n)
+    write_outputs(out, inputs, registration, focal_factor, head, identity, config, history, held_n)
     work.remove()
-    registered = int(is_registered(registration.inliers_n, held=state.held_n).sum())
+    registered = int(is_registered(registration.inliers_n, held=held_n).sum())
     result = ReconstructionResult(out, len(inputs), registered, history, final.focal, seconds)
     held = " or held from COLMAP" if state.held_n.any() else ""
     logger.info("%d of %d images registered (more than %d inliers%s); written to %s (%.0f s)", registered,

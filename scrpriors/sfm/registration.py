@@ -1,8 +1,12 @@
 """Registering images against the current head: RANSAC-PnP on its scene coordinates, with
-the inlier count as the confidence (as ACE0 registers)."""
+the inlier count as the confidence (as ACE0 registers). A pose held from COLMAP's start is
+scored instead, and can be checked against RANSAC's: SIFT places a view on a plain or repeated
+wall metres off now and then, and a map fitted to its neighbours then places it elsewhere with
+more inliers (docs/results.md, "The SCR map can tell COLMAP's misplaced view")."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -10,10 +14,12 @@ import torch
 from torch import nn
 
 from scrpriors.data.scene import Frame
-from scrpriors.geometry import Intrinsics, invert_pose
+from scrpriors.geometry import Intrinsics, invert_pose, pose_errors
 from scrpriors.localize.localizer import predict_coordinates
 from scrpriors.localize.ransac import RansacConfig, estimate_pose, reprojects_within
 from scrpriors.progress import track
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -36,26 +42,58 @@ class Registration:
     """(N,) inlier count (10 px) of each pose: its confidence."""
     points: list[ImagePoints] = field(default_factory=list)
     """Per image, when asked for."""
+    released: list[int] = field(default_factory=list)
+    """Held images whose pose RANSAC contradicted: theirs is RANSAC's now (HeldCheck)."""
+
+
+@dataclass(frozen=True)
+class HeldCheck:
+    """When RANSAC on the map contradicts a held pose: it finds more inliers than the held pose
+    has, and at least `min_inliers`, at a pose more than `max_deg` or `max_m` away from it. A map
+    that contradicts half of the held poses or more is itself in doubt (too short a fit: a
+    600-iteration head contradicted all 12 right poses of a test room), and then none is released."""
+
+    max_deg: float
+    max_m: float
+    min_inliers: int
+
+    def contradicts(self, held_world_to_cam: np.ndarray, held_inliers: int, ransac_world_to_cam: np.ndarray,
+                    ransac_inliers: int) -> bool:
+        apart_deg, apart_m = pose_errors(invert_pose(ransac_world_to_cam), invert_pose(held_world_to_cam))
+        supported = ransac_inliers > held_inliers and ransac_inliers >= self.min_inliers
+        return supported and (apart_deg > self.max_deg or apart_m > self.max_m)
 
 
 def with_focal_factor(intrinsics: Intrinsics, factor: float) -> Intrinsics:
     return replace(intrinsics, fx=intrinsics.fx * factor, fy=intrinsics.fy * factor)
 
 
-def _confident_points(
-    rgb_hw3: np.ndarray,
-    pixels_n2: np.ndarray,
-    coords_n3: np.ndarray,
-    resized: Intrinsics,
-    original: Intrinsics,
-    world_to_cam: np.ndarray,
-    max_error_px: float,
-) -> ImagePoints:
-    keep = reprojects_within(pixels_n2, coords_n3, resized, world_to_cam, max_error_px)
-    original_pixels = pixels_n2[keep] * (original.fx / resized.fx)
-    columns = np.clip(original_pixels[:, 0].astype(int), 0, original.width - 1)
-    rows = np.clip(original_pixels[:, 1].astype(int), 0, original.height - 1)
-    return ImagePoints(original_pixels, coords_n3[keep], rgb_hw3[rows, columns])
+@dataclass(frozen=True)
+class _Predictions:
+    """One image's scene coordinates against the head, and what its poses are scored by."""
+
+    rgb_hw3: np.ndarray
+    pixels_n2: np.ndarray
+    """(N, 2) pixels of the predictions in the resized image."""
+    coords_n3: np.ndarray
+    resized: Intrinsics
+    original: Intrinsics
+
+    def inliers(self, world_to_cam: np.ndarray, threshold_px: float) -> int:
+        return int(reprojects_within(self.pixels_n2, self.coords_n3, self.resized, world_to_cam, threshold_px).sum())
+
+    def ransac_pose(self, ransac: RansacConfig) -> tuple[np.ndarray, int]:
+        """RANSAC-PnP's world-to-camera pose and its inlier count."""
+        estimate = estimate_pose(self.pixels_n2, self.coords_n3, self.resized, ransac)
+        return invert_pose(estimate.cam_to_world), estimate.inliers
+
+    def points(self, world_to_cam: np.ndarray, max_error_px: float) -> ImagePoints:
+        """The predictions that reproject within `max_error_px` under `world_to_cam`."""
+        keep = reprojects_within(self.pixels_n2, self.coords_n3, self.resized, world_to_cam, max_error_px)
+        original_pixels = self.pixels_n2[keep] * (self.original.fx / self.resized.fx)
+        columns = np.clip(original_pixels[:, 0].astype(int), 0, self.original.width - 1)
+        rows = np.clip(original_pixels[:, 1].astype(int), 0, self.original.height - 1)
+        return ImagePoints(original_pixels, self.coords_n3[keep], self.rgb_hw3[rows, columns])
 
 
 def register_images(
@@ -68,28 +106,43 @@ def register_images(
     desc: str = "register",
     points_within_px: float | None = None,
     held_world_to_cam: dict[int, np.ndarray] | None = None,
+    check: HeldCheck | None = None,
 ) -> Registration:
     """The pose of each frame against `head`, its focal length scaled by `focal_factor`; with
     `points_within_px`, also each image's predictions that reproject within that many pixels.
     A frame in `held_world_to_cam` (by position in `frames`) keeps that pose, scored by the
-    same rule as RANSAC's inliers: its predictions within the threshold of it."""
+    same rule as RANSAC's inliers: its predictions within the threshold of it; with `check`,
+    unless RANSAC contradicts it, which releases it: it takes RANSAC's pose and count."""
     held_world_to_cam = held_world_to_cam or {}
     poses, inliers, points = [], [], []
+    alternatives: dict[int, tuple[np.ndarray, int, _Predictions]] = {}
+    """RANSAC's pose and count for the held images it contradicts."""
     head.eval()
     for position, frame in enumerate(track(frames, desc=desc, unit="img")):
         intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
         rgb = frame.load_rgb()
-        pixels_n2, coords_n3, resized = predict_coordinates(encoder, head, rgb, intrinsics, device)
-        if position in held_world_to_cam:
-            world_to_cam = held_world_to_cam[position]
-            count = int(reprojects_within(pixels_n2, coords_n3, resized, world_to_cam, ransac.threshold_px).sum())
+        predictions = _Predictions(rgb, *predict_coordinates(encoder, head, rgb, intrinsics, device), intrinsics)
+        held = held_world_to_cam.get(position)
+        if held is None:
+            world_to_cam, count = predictions.ransac_pose(ransac)
         else:
-            estimate = estimate_pose(pixels_n2, coords_n3, resized, ransac)
-            world_to_cam, count = invert_pose(estimate.cam_to_world), estimate.inliers
+            world_to_cam, count = held, predictions.inliers(held, ransac.threshold_px)
+            if check is not None:
+                estimate, estimate_count = predictions.ransac_pose(ransac)
+                if check.contradicts(held, count, estimate, estimate_count):
+                    alternatives[position] = (estimate, estimate_count, predictions)
         poses.append(world_to_cam)
         inliers.append(count)
         if points_within_px is not None:
-            points.append(
-                _confident_points(rgb, pixels_n2, coords_n3, resized, intrinsics, world_to_cam, points_within_px)
-            )
-    return Registration(np.array(poses).reshape(-1, 4, 4), np.array(inliers, dtype=np.int64), points)
+            points.append(predictions.points(world_to_cam, points_within_px))
+    registration = Registration(np.array(poses).reshape(-1, 4, 4), np.array(inliers, dtype=np.int64), points)
+    if 2 * len(alternatives) >= len(held_world_to_cam) > 0:
+        logger.warning("RANSAC on the map contradicts %d of the %d held poses: the map is in doubt rather than "
+                       "COLMAP, so none is released", len(alternatives), len(held_world_to_cam))
+        return registration
+    for position, (world_to_cam, count, predictions) in alternatives.items():
+        registration.world_to_cam_n44[position], registration.inliers_n[position] = world_to_cam, count
+        if points_within_px is not None:
+            registration.points[position] = predictions.points(world_to_cam, points_within_px)
+        registration.released.append(position)
+    return registration
