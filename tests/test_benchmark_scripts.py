@@ -164,7 +164,8 @@ def test_a_variant_with_focal_and_colmap_reconstructs_uncalibrated_from_colmaps_
     walk = synthesize_scene(7, tmp_path / "walk", config).mapping
     scene = load_scene(walk, frames="range:0:24")
     row = _script("reconstruction").run_variant(scene, "none+focal+colmap", "cpu", 0, tmp_path / "out", False)
-    assert row["seed_depth"] == "colmap" and row["held_from_colmap"] >= 12
+    # A 20-iteration map may release some of COLMAP's poses (--release-held); they stay COLMAP's registrations.
+    assert row["seed_depth"] == "colmap" and row["held_from_colmap"] + len(row["released_from_colmap"]) >= 12
     truth = scene.frames[0].intrinsics.fx
     assert abs(row["focal_px"] / truth - 1) < 0.03, f"{row['focal_px']:.1f} px against {truth:.1f}"
     assert row["registered_percent"] >= 50

@@ -302,17 +302,26 @@ def test_a_held_pose_the_map_contradicts_is_released_unless_the_map_contradicts_
     def register(held_n44, min_inliers=100):
         check = registration.HeldCheck(10.0, 0.2, min_inliers)
         return registration.register_images(None, torch.nn.Identity(), frames, 1.0, RansacConfig(seed=1),
-                                            torch.device("cpu"), held_world_to_cam=dict(enumerate(held_n44)),
-                                            check=check)
+                                            torch.device("cpu"), points_within_px=5.0,
+                                            held_world_to_cam=dict(enumerate(held_n44)), check=check)
 
     held_n44 = truth_n44.copy()
     held_n44[5] = _misplaced(truth_n44[5])
     result = register(held_n44)
     assert result.released == [5], "the misplaced view alone, not its right neighbours"
     np.testing.assert_allclose(result.world_to_cam_n44[5], truth_n44[5], atol=1e-3)
-    np.testing.assert_array_equal(result.world_to_cam_n44[:5], truth_n44[:5])
-    assert register(held_n44, min_inliers=10**6).released == [], "too few inliers to contradict"
-    assert register(np.stack([_misplaced(m) for m in truth_n44[:6]] + list(truth_n44[6:]))).released == []
+    others = np.arange(12) != 5
+    np.testing.assert_array_equal(result.world_to_cam_n44[others], truth_n44[others])
+    # 40 x 30 predictions in a 320x240 image: all of them inliers of the true pose, its count and its points.
+    assert result.inliers_n[5] > 1000 and len(result.points[5].coords_k3) > 1000
+    for kept in (register(held_n44, min_inliers=10**6), register(np.stack([_misplaced(m) for m in truth_n44[:6]]
+                                                                         + list(truth_n44[6:])))):
+        assert kept.released == [], "too few inliers to contradict; a map that contradicts half of them"
+        np.testing.assert_array_equal(kept.world_to_cam_n44[5], held_n44[5])
+    check = registration.HeldCheck(10.0, 0.2, 100)
+    far = _misplaced(truth_n44[0])
+    assert check.contradicts(truth_n44[0], 500, far, 600)
+    assert not check.contradicts(truth_n44[0], 1500, far, 1600), "a pose the map registers stays: ambiguous view"
 
 
 def test_init_colmap_writes_a_released_pose_as_registered_by_ransac(room, tmp_path, monkeypatch):
@@ -332,7 +341,9 @@ def test_init_colmap_writes_a_released_pose_as_registered_by_ransac(room, tmp_pa
         assert main(args) == 0
     record = json.loads((tmp_path / "released" / "reconstruction.json").read_text())
     assert record["released_from_colmap"] == [name] and name not in record["held_from_colmap"]
-    assert not read_poses_file(tmp_path / "released" / "poses_final.txt")[5].held
+    released = read_poses_file(tmp_path / "released" / "poses_final.txt")[5]
+    assert not released.held and released.confidence > 1000
+    np.testing.assert_allclose(released.cam_to_world, scene.frames[5].cam_to_world, atol=1e-3)
     assert "Released from COLMAP's poses (1)" in (tmp_path / "released" / "summary.md").read_text()
     assert json.loads((tmp_path / "kept" / "reconstruction.json").read_text())["released_from_colmap"] == []
     assert read_poses_file(tmp_path / "kept" / "poses_final.txt")[5].held

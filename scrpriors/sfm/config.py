@@ -76,8 +76,8 @@ class ReconstructConfig:
     release_held_deg: float = setting(10.0, "rotation between RANSAC's and a held pose that contradicts it, degrees",
                                       above=0)
     release_held_m: float = setting(
-        0.2, "distance between RANSAC's and a held pose's camera centres that contradicts it, metres (the model is "
-        "scaled to metric)", above=0,
+        0.2, "distance between RANSAC's and a held pose's camera centres that contradicts it, metres (COLMAP's "
+        "model is scaled to metres by the depth network's or the Laplace prior's depth, roughly)", above=0,
     )
     colmap_matching_threads: int = setting(
         1,

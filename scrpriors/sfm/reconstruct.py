@@ -5,8 +5,9 @@ Seed (one image mapped alone, the best of a few candidates; or COLMAP's registra
 (warm-started head, pose and focal refinement) and re-registering every image -> when
 registration stops growing, a fresh head refitted on all registered images -> a last
 registration gives the poses written out. With --init colmap the images COLMAP registered
-keep its bundle-adjusted poses and focal length throughout; the rest are registered by
-RANSAC-PnP against heads fitted to them.
+keep its bundle-adjusted poses and focal length throughout, unless RANSAC on the final map
+contradicts one (--release-held); the rest are registered by RANSAC-PnP against heads fitted
+to them.
 """
 
 from __future__ import annotations
@@ -159,12 +160,11 @@ class _Reconstruction:
         first = min(iterations, RansacConfig().min_iterations)  # --registration-iterations may be below it
         self.ransac = RansacConfig(max_iterations=iterations, min_iterations=first, seed=config.seed)
 
-    def register_all(self, head: Head, focal_factor: float, desc: str, points: bool = False,
+    def register_all(self, head: Head, focal_factor: float, desc: str,
                      held: dict[int, np.ndarray] | None = None) -> Registration:
         """Every image's pose against `head`; those in `held` keep theirs, scored against it."""
-        within = self.config.point_cloud_error_px if points else None
         return register_images(self.encoder, head, list(self.inputs.frames), focal_factor, self.ransac,
-                               self.device, desc, within, held)
+                               self.device, desc, held_world_to_cam=held)
 
     def register_final(self, head: Head, focal_factor: float, held: dict[int, np.ndarray]) -> Registration:
         """The outputs' registration: with each image's points, the held poses checked (--release-held)."""

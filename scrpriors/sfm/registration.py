@@ -18,6 +18,7 @@ from scrpriors.geometry import Intrinsics, invert_pose, pose_errors
 from scrpriors.localize.localizer import predict_coordinates
 from scrpriors.localize.ransac import RansacConfig, estimate_pose, reprojects_within
 from scrpriors.progress import track
+from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE
 
 logger = logging.getLogger(__name__)
 
@@ -49,9 +50,9 @@ class Registration:
 @dataclass(frozen=True)
 class HeldCheck:
     """When RANSAC on the map contradicts a held pose: it finds more inliers than the held pose
-    has, and at least `min_inliers`, at a pose more than `max_deg` or `max_m` away from it. A map
-    that contradicts half of the held poses or more is itself in doubt (too short a fit: a
-    600-iteration head contradicted all 12 right poses of a test room), and then none is released."""
+    has, and at least `min_inliers`, at a pose more than `max_deg` or `max_m` away from it, where
+    the map does not itself register the held pose (more than PAPER_MIN_CONFIDENCE inliers: then
+    the view is ambiguous, a repeated texture, and COLMAP's pose stays)."""
 
     max_deg: float
     max_m: float
@@ -61,7 +62,13 @@ class HeldCheck:
                     ransac_inliers: int) -> bool:
         apart_deg, apart_m = pose_errors(invert_pose(ransac_world_to_cam), invert_pose(held_world_to_cam))
         supported = ransac_inliers > held_inliers and ransac_inliers >= self.min_inliers
-        return supported and (apart_deg > self.max_deg or apart_m > self.max_m)
+        return held_inliers <= PAPER_MIN_CONFIDENCE and supported and (apart_deg > self.max_deg or apart_m > self.max_m)
+
+    @staticmethod
+    def releases(contradicted: int, held: int) -> bool:
+        """Whether the contradicted poses are released: not when half of the held ones or more are, as
+        then the map (fitted too briefly, say) is in doubt rather than COLMAP."""
+        return 2 * contradicted < held
 
 
 def with_focal_factor(intrinsics: Intrinsics, factor: float) -> Intrinsics:
@@ -115,8 +122,7 @@ def register_images(
     unless RANSAC contradicts it, which releases it: it takes RANSAC's pose and count."""
     held_world_to_cam = held_world_to_cam or {}
     poses, inliers, points = [], [], []
-    alternatives: dict[int, tuple[np.ndarray, int, _Predictions]] = {}
-    """RANSAC's pose and count for the held images it contradicts."""
+    alternatives: dict[int, tuple[np.ndarray, int, _Predictions]] = {}  # RANSAC's, where it contradicts a held pose
     head.eval()
     for position, frame in enumerate(track(frames, desc=desc, unit="img")):
         intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
@@ -136,7 +142,7 @@ def register_images(
         if points_within_px is not None:
             points.append(predictions.points(world_to_cam, points_within_px))
     registration = Registration(np.array(poses).reshape(-1, 4, 4), np.array(inliers, dtype=np.int64), points)
-    if 2 * len(alternatives) >= len(held_world_to_cam) > 0:
+    if alternatives and not HeldCheck.releases(len(alternatives), len(held_world_to_cam)):
         logger.warning("RANSAC on the map contradicts %d of the %d held poses: the map is in doubt rather than "
                        "COLMAP, so none is released", len(alternatives), len(held_world_to_cam))
         return registration
