@@ -258,8 +258,8 @@ def test_the_seed_and_matching_threads_options_reach_colmaps_start(room, tmp_pat
     args = ["reconstruct", str(room), str(tmp_path / "out"), "--frames", "range:0:8", "--init", "colmap",
             "--seed", "5", *TINY_OPTIONS]
     assert main(args) == 2 and "stopped after COLMAP's start" in capsys.readouterr().err
-    assert main(args + ["--colmap-matching-threads", "0"]) == 2
-    assert calls == [(1, 5), (0, 5)], "--seed seeds COLMAP's RANSAC too; its matching runs on one thread unless told"
+    assert main(args + ["--colmap-matching-threads", "1"]) == 2
+    assert calls == [(0, 5), (1, 5)], "--seed seeds COLMAP's RANSAC too; its matching runs on all cores unless told"
 
 
 def _exact_predictions(frames):

@@ -103,8 +103,8 @@ def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, 
     # (76 and 84 of the same 100 views).
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = seed
-    # Seeded, matching on several threads still placed a view differently between calls (docs/results.md,
-    # "Why pycolmap seeded varies"); on one thread every call gave the same model.
+    # Seeded, matching on several threads placed a view differently between calls in one process; on one
+    # thread those calls agreed, calls in separate processes still not (docs/results.md, "Why pycolmap seeded varies").
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = matching_threads or -1
     match = pycolmap.match_exhaustive if exhaustive else pycolmap.match_sequential

@@ -80,9 +80,10 @@ class ReconstructConfig:
         "model is scaled to metres by the depth network's or the Laplace prior's depth, roughly)", above=0,
     )
     colmap_matching_threads: int = setting(
-        1,
-        "threads of COLMAP's feature matching (--init colmap); 1 gives the same start at the same --seed, more (0: "
-        "all cores) match faster but may place a view differently between calls",
+        0,
+        "threads of COLMAP's feature matching (--init colmap), 0 for all cores; 1 made repeated calls in one process "
+        "give the same model, but not calls in separate processes (docs/results.md), at 1.4x the matching time on 2 "
+        "cores",
         minimum=0,
     )
     seed_candidates: int = setting(5, "candidate seed images, each mapped alone and scored", minimum=1)
