@@ -58,11 +58,17 @@ class HeldCheck:
     max_m: float
     min_inliers: int
 
+    @staticmethod
+    def may_contradict(held_inliers: int) -> bool:
+        """Whether RANSAC could contradict a held pose with this many inliers (else it need not run)."""
+        return held_inliers <= PAPER_MIN_CONFIDENCE
+
     def contradicts(self, held_world_to_cam: np.ndarray, held_inliers: int, ransac_world_to_cam: np.ndarray,
                     ransac_inliers: int) -> bool:
         apart_deg, apart_m = pose_errors(invert_pose(ransac_world_to_cam), invert_pose(held_world_to_cam))
         supported = ransac_inliers > held_inliers and ransac_inliers >= self.min_inliers
-        return held_inliers <= PAPER_MIN_CONFIDENCE and supported and (apart_deg > self.max_deg or apart_m > self.max_m)
+        far = apart_deg > self.max_deg or apart_m > self.max_m
+        return self.may_contradict(held_inliers) and supported and far
 
     @staticmethod
     def releases(contradicted: int, held: int) -> bool:
@@ -133,7 +139,7 @@ def register_images(
             world_to_cam, count = predictions.ransac_pose(ransac)
         else:
             world_to_cam, count = held, predictions.inliers(held, ransac.threshold_px)
-            if check is not None:
+            if check is not None and check.may_contradict(count):
                 estimate, estimate_count = predictions.ransac_pose(ransac)
                 if check.contradicts(held, count, estimate, estimate_count):
                     alternatives[position] = (estimate, estimate_count, predictions)
