@@ -1,7 +1,8 @@
 """Reconstruction from unposed images (ACE0) on RedKitchen, against ground truth, beside COLMAP.
 
     python benchmarks/reconstruction.py [--every 5] [--variants none laplace-nll ...] [--colmap]
-        [--synth textureless] [--preset cpu] [--seed S] [--out runs/reconstruction] [--resume]
+        [--colmap-focal] [--colmap-matching exhaustive] [--colmap-threads 1] [--synth textureless]
+        [--preset cpu] [--seed S] [--out runs/reconstruction] [--resume]
 
 Every EVERY-th of RedKitchen's 1000 frames is reconstructed without its poses (ground truth
 only scores). --synth VARIANT reconstructs instead a procedural room of that variant
@@ -19,7 +20,11 @@ sequential matching, incremental mapping, focal fixed at the calibrated one) on 
 images; --colmap-focal adds pycolmap with the focal length refined by its bundle adjustment
 from the same 0.7 x diagonal as 'none-focal' (does the sequence itself constrain the focal?);
 --colmap-matching exhaustive makes both match every pair, as `--init colmap` does up to 250
-images (rows 'colmap-exhaustive', 'colmap-focal-exhaustive').
+images (rows 'colmap-exhaustive', 'colmap-focal-exhaustive'). --colmap-threads 1 extracts and
+matches on one thread, in the COLMAP rows and the 'colmap' variants' start alike: then every call
+starts from the same COLMAP model (docs/results.md, "Why pycolmap seeded varies"). A 'colmap'
+variant logs each view released from COLMAP's poses with how far the held pose and RANSAC's lie
+from the truth (`released_errors` in its row).
 Registration counts images with more than 1000 inliers (the paper's criterion;
 COLMAP: images in its largest model). Rows accumulate in OUT/results.json (re-running a
 (scene, frames, variant, preset, seed) replaces its row).
@@ -49,7 +54,8 @@ from scrpriors.data.image_folder import initial_intrinsics
 from scrpriors.data.scene import Scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.data.synthetic.rooms import VARIANTS as VARIANTS_OF_ROOMS
-from scrpriors.eval.pose_evaluation import evaluate_poses
+from scrpriors.eval.pose_evaluation import align_registered, evaluate_poses
+from scrpriors.geometry import pose_errors
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.resumable import work_folder_of
 from scrpriors.sfm.colmap_start import poses_of_model, run_pycolmap
@@ -127,11 +133,35 @@ def _row(evaluation, minutes: float) -> dict:
     }
 
 
-def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, resume: bool) -> dict:
+def released_errors(entries: list[PoseEntry], record: dict, scene: Scene) -> list[dict]:
+    """Each pose released from COLMAP's (reconstruction.json's `released_held_poses`): how far from the
+    truth the held pose and the pose that replaced it (RANSAC's) lie, once the run's other registered
+    views are aligned to the truth (the evaluation's robust similarity)."""
+    released = record["released_held_poses"]
+    names = {r["name"] for r in released}
+    aligned_on = [e for e in entries if e.registered(PAPER_MIN_CONFIDENCE) and e.name not in names]
+    if not released or len(aligned_on) < 3:
+        return []
+    truth = {f.name: f.cam_to_world for f in scene.frames}
+    similarity, _ = align_registered([e.cam_to_world for e in aligned_on], [truth[e.name] for e in aligned_on], 0.1)
+    replaced = {e.name: e.cam_to_world for e in entries}
+    rows = []
+    for r in released:
+        held_deg, held_m = pose_errors(similarity.apply_pose(np.array(r["held_cam_to_world"])), truth[r["name"]])
+        ransac_deg, ransac_m = pose_errors(similarity.apply_pose(replaced[r["name"]]), truth[r["name"]])
+        rows.append({"name": r["name"], "held_inliers": r["held_inliers"], "ransac_inliers": r["ransac_inliers"],
+                     "held_cm": 100 * held_m, "held_deg": held_deg, "ransac_cm": 100 * ransac_m,
+                     "ransac_deg": ransac_deg})
+    return rows
+
+
+def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, resume: bool,
+                colmap_threads: int = ReconstructConfig().colmap_threads) -> dict:
     prior, options = parse_variant(variant)
     seeding = "far" if "far" in options else "network" if "network" in options else "laplace"
     init = "colmap" if "colmap" in options else "seed"
-    config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding, init=init)
+    config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding, init=init,
+                                colmap_threads=colmap_threads)
     source = replace(scene, calibrated=False) if "focal" in options else scene
     inputs = prepare_input(source, use_scene_depth=PRIORS[prior].needs_depth)
     # A fresh run unless asked: a work folder left by an interrupted run would be resumed.
@@ -144,25 +174,31 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
     minutes = (result.seconds if resume else time.perf_counter() - start) / 60
     entries = read_poses_file(out / POSES_FILE)  # marks the held images from the record beside it
     evaluation = evaluate_poses(entries, scene, PAPER_MIN_CONFIDENCE)
+    record = json.loads((out / RECORD_FILE).read_text())
+    released = released_errors(entries, record, scene)
+    for r in released:
+        logging.info("%s released from COLMAP: held %.1f cm / %.1f deg off the truth at %d inliers; RANSAC's pose "
+                     "%.1f cm / %.1f deg off at %d", r["name"], r["held_cm"], r["held_deg"], r["held_inliers"],
+                     r["ransac_cm"], r["ransac_deg"], r["ransac_inliers"])
     return _row(evaluation, minutes) | {"rounds": len(result.rounds) - 2, "focal_px": result.focal,
                                         "seed_depth": "colmap" if init == "colmap" else seeding,
                                         "held_from_colmap": sum(e.held for e in entries),
-                                        "released_from_colmap": json.loads((out / RECORD_FILE).read_text())[
-                                            "released_from_colmap"]}
+                                        "released_from_colmap": record["released_from_colmap"],
+                                        "released_errors": released}
 
 
-def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str, seed: int) -> dict:
+def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str, seed: int, threads: int) -> dict:
     """pycolmap on the scene's images: the focal fixed at the calibrated one, or refined from 0.7 x diagonal;
     `matching` sequential (neighbours in the sequence) or exhaustive (every pair, as `--init colmap` matches).
-    The same pipeline as `--init colmap`'s start with the same seed, left at COLMAP's scale (the evaluation
-    aligns with scale)."""
+    The same pipeline as `--init colmap`'s start with the same seed and threads, left at COLMAP's scale (the
+    evaluation aligns with scale)."""
     k = scene.frames[0].intrinsics
     if refine_focal:
         k = initial_intrinsics(k.width, k.height)
     start = time.perf_counter()
     model, names = run_pycolmap([f.image_path for f in scene.frames], k, out, refine_focal,
                                 exhaustive=matching == "exhaustive",
-                                matching_threads=ReconstructConfig().colmap_matching_threads, seed=seed)
+                                threads=threads, seed=seed)
     minutes = (time.perf_counter() - start) / 60
     world_to_cam_n44, registered_n, focal = poses_of_model(model, names, len(scene.frames), 1.0, k.fx)
     entries = [
@@ -259,6 +295,13 @@ def main() -> None:
         help="how the COLMAP rows match images: sequential (default) or exhaustive, as --init colmap does",
     )
     parser.add_argument(
+        "--colmap-threads",
+        type=int,
+        default=ReconstructConfig().colmap_threads,
+        help="threads of COLMAP's feature extraction and matching, in the COLMAP rows and the 'colmap' variants' "
+        "start (0: all cores; 1: the same start in every process, so that the rows compare the same COLMAP model)",
+    )
+    parser.add_argument(
         "--synth",
         choices=VARIANTS_OF_ROOMS,
         help="reconstruct a rendered procedural room of this variant instead of RedKitchen",
@@ -273,6 +316,8 @@ def main() -> None:
         "stages' seconds over every session) instead of starting it afresh",
     )
     args = parser.parse_args()
+    if args.colmap_threads < 0:
+        parser.error(f"--colmap-threads must be at least 0 (0: all cores); got {args.colmap_threads}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     if args.synth:
         scene_name, scene = synth_scene(args.synth, args.out)
@@ -282,7 +327,8 @@ def main() -> None:
     rows = json.loads(results_path.read_text()) if results_path.is_file() else []
     runs = [
         (v, lambda v=v: run_variant(scene, v, args.preset, args.seed,
-                                    run_folder(args.out, scene_name, len(scene), v, args.seed), args.resume))
+                                    run_folder(args.out, scene_name, len(scene), v, args.seed), args.resume,
+                                    args.colmap_threads))
         for v in args.variants
     ]
     matching = "" if args.colmap_matching == "sequential" else "-exhaustive"
@@ -290,7 +336,7 @@ def main() -> None:
         if wanted:
             runs.append((name + matching, lambda name=name, refine=refine: run_colmap(
                 scene, run_folder(args.out, scene_name, len(scene), name + matching, args.seed), refine,
-                args.colmap_matching, args.seed)))
+                args.colmap_matching, args.seed, args.colmap_threads)))
     for variant, run in runs:
         row = {
             "scene": scene_name,

@@ -87,6 +87,14 @@ def test_the_mapping_benchmarks_refuse_bad_options_before_writing_anything(scrip
     assert not out.exists()
 
 
+def test_the_reconstruction_benchmark_refuses_negative_colmap_threads_before_rendering(tmp_path):
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, str(BENCHMARKS / "reconstruction.py"), "--synth", "textureless",
+                           "--colmap", "--colmap-threads", "-1", "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode == 2 and "--colmap-threads must be at least 0" in done.stderr
+    assert not out.exists()
+
+
 def test_the_reconstruction_benchmark_runs_colmap_on_every_kth_frame(data_dir, tmp_path):
     """`--every 50 --variants --colmap --colmap-focal`: COLMAP on 20 RedKitchen images, the focal length
     fixed at 525 px and refined from 0.7 x diagonal (560 px; it ends at 541 px in docs/results.md)."""
@@ -129,6 +137,26 @@ def test_the_reconstruction_benchmark_compares_a_variant_with_colmap_on_the_view
         "colmap-exhaustive", 7, 2, 0)
     assert compared["variant_ate_cm"] == pytest.approx(0, abs=0.01)
     assert compared["colmap_ate_cm"] == pytest.approx(0, abs=0.01)
+
+
+def test_the_reconstruction_benchmark_scores_a_released_held_pose_and_its_replacement_against_the_truth(tmp_path):
+    """A run in another scale released one view: its held pose 50 cm off the truth, RANSAC's right."""
+    reconstruction = _script("reconstruction")
+    config = SynthConfig(width=80, height=60, mapping_frames=10, query_frames=0, points=100, layout="rectangle")
+    scene = load_scene(synthesize_scene(1, tmp_path / "room", config).mapping)
+    entries = []
+    for frame in scene.frames:
+        cam_to_world = frame.cam_to_world.copy()
+        cam_to_world[:3, 3] *= 2.0
+        entries.append(PoseEntry(frame.name, cam_to_world, 525.0, 2000))
+    held = entries[4].cam_to_world.copy()
+    held[0, 3] += 2.0 * 0.5
+    record = {"released_held_poses": [{"name": entries[4].name, "held_cam_to_world": held.tolist(),
+                                       "held_inliers": 300, "ransac_inliers": 1500}]}
+    (row,) = reconstruction.released_errors(entries, record, scene)
+    assert (row["name"], row["held_inliers"], row["ransac_inliers"]) == (entries[4].name, 300, 1500)
+    assert row["held_cm"] == pytest.approx(50, abs=0.1) and row["ransac_cm"] == pytest.approx(0, abs=0.1)
+    assert reconstruction.released_errors(entries, {"released_held_poses": []}, scene) == []
 
 
 @pytest.mark.slow  # renders 100 views at 640x480, then COLMAP on them

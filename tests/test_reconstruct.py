@@ -247,7 +247,7 @@ def test_init_colmap_reconstructs_and_writes_every_pose(room, tmp_path):
     assert len(entries) == 12 and sum(e.confidence > 0 for e in entries) >= 12 - rounds[0]["registered"]
 
 
-def test_the_seed_and_matching_threads_options_reach_colmaps_start(room, tmp_path, monkeypatch, capsys):
+def test_the_seed_and_threads_options_reach_colmaps_start(room, tmp_path, monkeypatch, capsys):
     calls = []
 
     def colmap_start(*args):
@@ -258,7 +258,7 @@ def test_the_seed_and_matching_threads_options_reach_colmaps_start(room, tmp_pat
     args = ["reconstruct", str(room), str(tmp_path / "out"), "--frames", "range:0:8", "--init", "colmap",
             "--seed", "5", *TINY_OPTIONS]
     assert main(args) == 2 and "stopped after COLMAP's start" in capsys.readouterr().err
-    assert main(args + ["--colmap-matching-threads", "1"]) == 2
+    assert main(args + ["--colmap-threads", "1"]) == 2
     assert calls == [(0, 5), (1, 5)], "--seed seeds COLMAP's RANSAC too; its matching runs on all cores unless told"
 
 
@@ -308,7 +308,7 @@ def test_a_held_pose_the_map_contradicts_is_released_unless_the_map_contradicts_
     held_n44 = truth_n44.copy()
     held_n44[5] = _misplaced(truth_n44[5])
     result = register(held_n44)
-    assert result.released == [5], "the misplaced view alone, not its right neighbours"
+    assert result.released_positions == [5], "the misplaced view alone, not its right neighbours"
     np.testing.assert_allclose(result.world_to_cam_n44[5], truth_n44[5], atol=1e-3)
     others = np.arange(12) != 5
     np.testing.assert_array_equal(result.world_to_cam_n44[others], truth_n44[others])
@@ -341,6 +341,10 @@ def test_init_colmap_writes_a_released_pose_as_registered_by_ransac(room, tmp_pa
         assert main(args) == 0
     record = json.loads((tmp_path / "released" / "reconstruction.json").read_text())
     assert record["released_from_colmap"] == [name] and name not in record["held_from_colmap"]
+    (dropped,) = record["released_held_poses"]
+    assert dropped["name"] == name and dropped["ransac_inliers"] > 1000 > dropped["held_inliers"]
+    np.testing.assert_allclose(dropped["held_cam_to_world"], np.linalg.inv(world_to_cam_n44[5]), atol=1e-6)
+    assert abs(dropped["apart_deg"] - 40) < 0.1, "the misplaced pose was turned 40 deg"
     released = read_poses_file(tmp_path / "released" / "poses_final.txt")[5]
     assert not released.held and released.confidence > 1000
     np.testing.assert_allclose(released.cam_to_world, scene.frames[5].cam_to_world, atol=1e-3)

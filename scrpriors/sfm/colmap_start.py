@@ -76,12 +76,12 @@ def _metric_scale(model, names: dict[str, int], inputs: ReconstructionInput, dep
 
 
 def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, refine_focal: bool,
-                 exhaustive: bool, matching_threads: int, seed: int) -> tuple[object | None, dict[str, int]]:
+                 exhaustive: bool, threads: int, seed: int) -> tuple[object | None, dict[str, int]]:
     """pycolmap's SIFT structure-from-motion on the images, in `folder` (a scratch folder, replaced):
-    SIMPLE_PINHOLE starting at `intrinsics`, every pair matched or neighbours in the given order on
-    `matching_threads` threads (0: all), incremental mapping, every RANSAC of matching and mapping
-    drawn from `seed`. Returns the model with the most images (None if none) and the index of each
-    image by its name in the model."""
+    SIMPLE_PINHOLE starting at `intrinsics`, features extracted and matched (every pair, or neighbours
+    in the given order) on `threads` threads (0: all), incremental mapping, every RANSAC of matching
+    and mapping drawn from `seed`. Returns the model with the most images (None if none) and the
+    index of each image by its name in the model."""
     import pycolmap
 
     if folder.exists():
@@ -97,16 +97,18 @@ def run_pycolmap(image_paths: list[Path], intrinsics: Intrinsics, folder: Path, 
     k = intrinsics
     database = folder / "database.db"
     reader = pycolmap.ImageReaderOptions(camera_model="SIMPLE_PINHOLE", camera_params=f"{k.fx},{k.cx},{k.cy}")
+    # Seeded, COLMAP still placed a view differently from one call to the next unless both its extraction
+    # and its matching ran on one thread (docs/results.md, "Why pycolmap seeded varies").
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = threads or -1
     pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-                              device=pycolmap.Device.cpu)
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
     # COLMAP seeds its RANSAC from the clock unless told: its registrations varied between runs
     # (76 and 84 of the same 100 views).
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = seed
-    # Seeded, matching on several threads placed a view differently between calls in one process; on one
-    # thread those calls agreed, calls in separate processes still not (docs/results.md, "Why pycolmap seeded varies").
     matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = matching_threads or -1
+    matching.num_threads = threads or -1
     match = pycolmap.match_exhaustive if exhaustive else pycolmap.match_sequential
     match(database, matching_options=matching, verification_options=verification, device=pycolmap.Device.cpu)
     options = pycolmap.IncrementalPipelineOptions(ba_refine_focal_length=refine_focal, ba_refine_principal_point=False,
@@ -135,13 +137,13 @@ def poses_of_model(model, names: dict[str, int], count: int, scale: float,
 
 
 def colmap_start(inputs: ReconstructionInput, folder: Path, refine_focal: bool,
-                 depth_network: DepthNetwork | None, fallback_depth_m: float, matching_threads: int,
+                 depth_network: DepthNetwork | None, fallback_depth_m: float, threads: int,
                  seed: int) -> ColmapStart:
-    """Run pycolmap (its RANSAC seeded by `seed`, matching on `matching_threads`) on the images in
+    """Run pycolmap (its RANSAC seeded by `seed`, extracting and matching on `threads`) on the images in
     `folder` (a scratch folder, replaced) and return its metric poses."""
     k = inputs.frames[0].intrinsics
     model, names = run_pycolmap([f.image_path for f in inputs.frames], k, folder, refine_focal,
-                                exhaustive=len(inputs) <= EXHAUSTIVE_UP_TO, matching_threads=matching_threads,
+                                exhaustive=len(inputs) <= EXHAUSTIVE_UP_TO, threads=threads,
                                 seed=seed)
     if model is None:
         logger.warning("COLMAP registered no image; the rounds start from nothing")

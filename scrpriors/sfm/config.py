@@ -79,11 +79,11 @@ class ReconstructConfig:
         0.2, "distance between RANSAC's and a held pose's camera centres that contradicts it, metres (COLMAP's "
         "model is scaled to metres by the depth network's or the Laplace prior's depth, roughly)", above=0,
     )
-    colmap_matching_threads: int = setting(
+    colmap_threads: int = setting(
         0,
-        "threads of COLMAP's feature matching (--init colmap), 0 for all cores; 1 made repeated calls in one process "
-        "give the same model, but not calls in separate processes (docs/results.md), at 1.4x the matching time on 2 "
-        "cores",
+        "threads of COLMAP's feature extraction and matching (--init colmap), 0 for all cores; 1 gives the same "
+        "start from one process to the next (docs/results.md, \"Why pycolmap seeded varies\"), at about 1.5x "
+        "COLMAP's time on 2 cores",
         minimum=0,
     )
     seed_candidates: int = setting(5, "candidate seed images, each mapped alone and scored", minimum=1)

@@ -102,7 +102,7 @@ def write_outputs(
 ) -> None:
     """`held_n` (N,) bool: the images whose pose was held from COLMAP's start, not registered by RANSAC;
     the ones `registration` released are not among them."""
-    released = [inputs.frames[i].name for i in registration.released]
+    released = [inputs.frames[r.position].name for r in registration.released]
     # Exported and counted: the paper's registered images, not the rounds' training selection.
     registered_n = is_registered(registration.inliers_n, held=held_n)
     rng = np.random.default_rng(config.seed)
@@ -147,4 +147,9 @@ def write_outputs(
              "focal_px": focal,
              "held_from_colmap": [inputs.frames[i].name for i in np.flatnonzero(held_n)],
              "released_from_colmap": released,
+             "released_held_poses": [
+                 {"name": name, "held_cam_to_world": invert_pose(r.held_world_to_cam_44).tolist(),
+                  "held_inliers": r.held_inliers, "ransac_inliers": r.ransac_inliers,
+                  "apart_deg": r.apart_deg, "apart_m": r.apart_m}
+                 for name, r in zip(released, registration.released, strict=True)],
              "rounds": [asdict(r) for r in history]}, indent=2) + "\n")

@@ -248,7 +248,7 @@ def _colmap_state(run: _Reconstruction, folder: Path, depth_network: DepthNetwor
     it registers fewer than two images."""
     config = run.config
     colmap = colmap_start(run.inputs, folder, run.refine_focal, depth_network, config.laplace_mu,
-                          config.colmap_matching_threads, config.seed)
+                          config.colmap_threads, config.seed)
     registered = colmap.registered_n
     if registered.sum() < 2:
         logger.warning("COLMAP registered %d image(s): seeding as ACE0 does instead", registered.sum())
@@ -356,11 +356,13 @@ def reconstruct(
         focal_factor, iterations = state.focal_factor, 0
         registration = run.register_final(head, focal_factor, state.held_poses())
     held_n = state.held_n.copy()
-    held_n[registration.released] = False
+    held_n[registration.released_positions] = False
     if registration.released:
         logger.warning("%d pose(s) held from COLMAP released: RANSAC on the final map contradicts them "
-                       "(--release-held): %s", len(registration.released),
-                       ", ".join(inputs.frames[i].name for i in registration.released))
+                       "(--release-held): %s", len(registration.released), ", ".join(
+                           f"{inputs.frames[r.position].name} ({r.held_inliers} inliers held, {r.ransac_inliers} "
+                           f"at RANSAC's pose {r.apart_deg:.1f} deg / {r.apart_m:.2f} m away)"
+                           for r in registration.released))
     final = RoundRecord(state.round + 1, len(run.registered(state)),
                         int(run.chosen_n(registration.inliers_n, held_n).sum()),
                         run.focal_px(focal_factor), iterations, time.perf_counter() - final_start)

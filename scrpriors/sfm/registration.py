@@ -43,8 +43,27 @@ class Registration:
     """(N,) inlier count (10 px) of each pose: its confidence."""
     points: list[ImagePoints] = field(default_factory=list)
     """Per image, when asked for."""
-    released: list[int] = field(default_factory=list)
+    released: list[Release] = field(default_factory=list)
     """Held images whose pose RANSAC contradicted: theirs is RANSAC's now (HeldCheck)."""
+
+    @property
+    def released_positions(self) -> list[int]:
+        return [release.position for release in self.released]
+
+
+@dataclass(frozen=True)
+class Release:
+    """A held pose that RANSAC on the map contradicted, as it was held, so that a run shows what it dropped."""
+
+    position: int
+    """The image's position in the registered frames."""
+    held_world_to_cam_44: np.ndarray
+    held_inliers: int
+    ransac_inliers: int
+    apart_deg: float
+    """Rotation between the held pose and RANSAC's."""
+    apart_m: float
+    """Distance between their camera centres, in the map's units."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +147,7 @@ def register_images(
     unless RANSAC contradicts it, which releases it: it takes RANSAC's pose and count."""
     held_world_to_cam = held_world_to_cam or {}
     poses, inliers, points = [], [], []
-    alternatives: dict[int, tuple[np.ndarray, int, _Predictions]] = {}  # RANSAC's, where it contradicts a held pose
+    alternatives: dict[int, tuple[np.ndarray, int, _Predictions, int]] = {}  # RANSAC's and the held count
     head.eval()
     for position, frame in enumerate(track(frames, desc=desc, unit="img")):
         intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
@@ -142,7 +161,7 @@ def register_images(
             if check is not None and check.may_contradict(count):
                 estimate, estimate_count = predictions.ransac_pose(ransac)
                 if check.contradicts(held, count, estimate, estimate_count):
-                    alternatives[position] = (estimate, estimate_count, predictions)
+                    alternatives[position] = (estimate, estimate_count, predictions, count)
         poses.append(world_to_cam)
         inliers.append(count)
         if points_within_px is not None:
@@ -152,9 +171,11 @@ def register_images(
         logger.warning("RANSAC on the map contradicts %d of the %d held poses: the map is in doubt rather than "
                        "COLMAP, so none is released", len(alternatives), len(held_world_to_cam))
         return registration
-    for position, (world_to_cam, count, predictions) in alternatives.items():
+    for position, (world_to_cam, count, predictions, held_count) in alternatives.items():
+        held = held_world_to_cam[position]
+        apart_deg, apart_m = pose_errors(invert_pose(world_to_cam), invert_pose(held))
         registration.world_to_cam_n44[position], registration.inliers_n[position] = world_to_cam, count
         if points_within_px is not None:
             registration.points[position] = predictions.points(world_to_cam, points_within_px)
-        registration.released.append(position)
+        registration.released.append(Release(position, held, held_count, count, float(apart_deg), float(apart_m)))
     return registration
