@@ -35,6 +35,21 @@ class ImagePoints:
     """(K, 3) uint8 RGB of the pixel."""
 
 
+@dataclass(frozen=True)
+class Release:
+    """A held pose that RANSAC on the map contradicted, as it was held, so that a run shows what it dropped."""
+
+    position: int
+    """The image's position in the registered frames."""
+    held_world_to_cam_44: np.ndarray
+    held_inliers: int
+    ransac_inliers: int
+    apart_deg: float
+    """Rotation between the held pose and RANSAC's."""
+    apart_m: float
+    """Distance between their camera centres, in the map's units."""
+
+
 @dataclass
 class Registration:
     world_to_cam_n44: np.ndarray
@@ -49,21 +64,6 @@ class Registration:
     @property
     def released_positions(self) -> list[int]:
         return [release.position for release in self.released]
-
-
-@dataclass(frozen=True)
-class Release:
-    """A held pose that RANSAC on the map contradicted, as it was held, so that a run shows what it dropped."""
-
-    position: int
-    """The image's position in the registered frames."""
-    held_world_to_cam_44: np.ndarray
-    held_inliers: int
-    ransac_inliers: int
-    apart_deg: float
-    """Rotation between the held pose and RANSAC's."""
-    apart_m: float
-    """Distance between their camera centres, in the map's units."""
 
 
 @dataclass(frozen=True)
