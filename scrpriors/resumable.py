@@ -79,9 +79,9 @@ class RunClock:
         return self.seconds_before + self.last_save - self.session_start
 
 
-def warmup_then_linear_decay(step: int, warmup_steps: int, steps: int) -> float:
-    """Learning-rate factor: linear warm-up, then linear decay to 0 at `steps`."""
-    return min(1.0, (step + 1) / warmup_steps) * max(0.0, 1.0 - step / steps)
+def warmup_then_linear_decay(step: int, warmup_steps: int, steps: int, warmup_from: int = 0) -> float:
+    """Learning-rate factor: linear warm-up from step `warmup_from`, then linear decay to 0 at `steps`."""
+    return min(1.0, (step - warmup_from + 1) / warmup_steps) * max(0.0, 1.0 - step / steps)
 
 
 def torch_rng_state() -> dict:

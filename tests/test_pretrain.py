@@ -354,3 +354,30 @@ def test_the_cli_fine_tunes_the_shipped_weights_and_stops_at_max_minutes(tmp_pat
     record = json.loads((out / "encoder.json").read_text())
     assert record["initialised_from"]["sha256"] == load_encoder(SHIPPED)[1].sha256
     assert record["runs"][0]["to_step"] == 1 < TINY.steps and (out / "checkpoint.pt").is_file()
+
+
+def test_a_run_carried_by_its_portable_checkpoint_alone_resumes_with_its_encoder_and_fresh_heads(tmp_path):
+    """A run moved to another machine with only checkpoint-encoder.pt (under 50 MB, where the
+    full checkpoint holds every head): the encoder and its AdamW moments continue, the heads
+    start afresh, and the record says so."""
+    device, out = torch.device("cpu"), tmp_path / "carried"
+    interrupted = pretrain_encoder(out, replace(TINY, max_minutes=0.0), device)
+    before = torch.load(interrupted.weights, weights_only=True)
+    portable = out / "checkpoint-encoder.pt"
+    assert portable.stat().st_size < 50e6 < (out / "checkpoint.pt").stat().st_size
+    saved = torch.load(portable, weights_only=True)
+    assert "heads" not in saved and saved["step"] == 1
+    encoder_tensors = len(saved["encoder_moments"]["exp_avg"])
+    (out / "checkpoint.pt").unlink()
+    # An update too small to change fp16 weights: they are the interrupted run's only if the
+    # encoder was restored rather than initialised again.
+    resumed = pretrain_encoder(out, replace(TINY, steps=2, lr=1e-12, head_lr=1e-12), device)
+    assert resumed.step == 2
+    after = torch.load(resumed.weights, weights_only=True)
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    moments = torch.load(out / "checkpoint.pt", weights_only=True)["optimizer"]["state"]
+    steps = [int(moments[index]["step"]) for index in sorted(moments)]
+    assert encoder_tensors and steps == [2] * encoder_tensors + [1] * (len(steps) - encoder_tensors)
+    record = json.loads(resumed.record.read_text())
+    assert record["runs"][1]["from_step"] == 1 and "fresh" in record["runs"][1]["heads"]
+    assert "heads" not in record["runs"][0]

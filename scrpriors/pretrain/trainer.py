@@ -23,7 +23,7 @@ from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import normalise
 from scrpriors.output_paths import check_output_file
-from scrpriors.pretrain import distributed
+from scrpriors.pretrain import distributed, portable_checkpoint
 from scrpriors.pretrain.config import PretrainConfig
 from scrpriors.pretrain.distributed import Processes
 from scrpriors.pretrain.losses import coordinate_loss, descriptor_loss, match_precision
@@ -101,6 +101,8 @@ class _Run:
         )
         self.scaler = loss_scaler(device)
         self.step = 0
+        self.warmup_from = 0
+        """The step the learning rates last warmed up from: 0, or where fresh heads joined."""
         self.seconds = 0.0
         self.history: list[dict] = []
         self.sessions: list[dict] = []
@@ -112,8 +114,9 @@ class _Run:
             torch.manual_seed(int(np.random.SeedSequence([config.seed, rank]).generate_state(1)[0]))
 
     def set_learning_rate(self) -> float:
-        """Linear warm-up, then linear decay to 0 at the last step."""
-        factor = warmup_then_linear_decay(self.step, self.config.warmup_steps, self.config.steps)
+        """Linear warm-up (from the start, or from where fresh heads joined), then linear decay
+        to 0 at the last step."""
+        factor = warmup_then_linear_decay(self.step, self.config.warmup_steps, self.config.steps, self.warmup_from)
         for group in self.optimizer.param_groups:
             group["lr"] = group["peak"] * factor
         return factor * self.config.lr
@@ -121,31 +124,52 @@ class _Run:
     def rng_state(self) -> dict:
         return {"numpy_rng": self.rng.bit_generator.state, **torch_rng_state()}
 
-    def state(self, rng_by_rank: list[dict]) -> dict:
+    def _progress(self, rng_by_rank: list[dict]) -> dict:
+        """What both checkpoints keep besides the networks."""
         return {
             "step": self.step,
+            "warmup_from": self.warmup_from,
             "seconds": self.seconds,
             "history": self.history,
             "sessions": self.sessions,
-            "encoder": self.encoder.state_dict(),
-            "heads": self.heads.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
             "scaler": self.scaler.state_dict(),
             "rng_by_rank": rng_by_rank,
             "origin": self.origin,
             "data": {name: plain_setting(getattr(self.config, name)) for name in DATA_SETTINGS},
         }
 
+    def state(self, rng_by_rank: list[dict]) -> dict:
+        return {
+            **self._progress(rng_by_rank),
+            "encoder": self.encoder.state_dict(),
+            "heads": self.heads.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+        }
+
+    def portable_state(self, rng_by_rank: list[dict]) -> dict:
+        """The state without the heads (`portable_checkpoint`)."""
+        return {
+            **self._progress(rng_by_rank),
+            "encoder": {name: tensor.detach().cpu().float() for name, tensor in self.encoder.state_dict().items()},
+            "encoder_moments": portable_checkpoint.encoder_moments(self.encoder, self.optimizer),
+        }
+
     def restore(self, state: dict) -> None:
         """Continue from `state`, checked beforehand by `_check_resumable`. A checkpoint
         without a loss scale (written on the CPU, in bf16, or before there was one) leaves a
-        fresh scale to a run in fp16, and a run that needs none ignores a saved one."""
+        fresh scale to a run in fp16, and a run that needs none ignores a saved one. A portable
+        checkpoint (no heads) leaves the heads as initialised and warms the learning rates up
+        again from its step."""
         self.encoder.load_state_dict(state["encoder"])
-        self.heads.load_state_dict(state["heads"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        if "heads" in state:
+            self.heads.load_state_dict(state["heads"])
+            self.optimizer.load_state_dict(state["optimizer"])
+        else:
+            portable_checkpoint.restore_encoder_moments(self.encoder, self.optimizer, state["encoder_moments"])
         if self.scaler.is_enabled() and state.get("scaler"):
             self.scaler.load_state_dict(state["scaler"])
         self.step, self.seconds, self.history = state["step"], state["seconds"], state["history"]
+        self.warmup_from = state.get("warmup_from", 0) if "heads" in state else self.step
         self.sessions = state["sessions"]
         self.origin = state.get("origin")  # as it was when the run began, even if that file has changed since
         rng = state["rng_by_rank"][self.processes.rank]
@@ -155,11 +179,19 @@ class _Run:
             group["peak"] = peak
 
 
-def _check_resumable(checkpoint: Path, config: PretrainConfig) -> int | None:
+def _saved_checkpoint(out: Path) -> Path | None:
+    """The checkpoint a run in `out` resumes from: the full one, else the portable one."""
+    for name in ("checkpoint.pt", portable_checkpoint.FILE_NAME):
+        if (out / name).is_file():
+            return out / name
+    return None
+
+
+def _check_resumable(checkpoint: Path | None, config: PretrainConfig) -> int | None:
     """The process count of the run saved in `checkpoint` (None when there is none); refused
     unless it was trained on the same data and starting weights. Called before any room is
     rendered or scan read; memory-mapped, so that only these few entries are read."""
-    if not checkpoint.is_file():
+    if checkpoint is None:
         return None
     state = torch.load(checkpoint, map_location="cpu", weights_only=True, mmap=True)
     for name, value in state["data"].items():
@@ -171,7 +203,7 @@ def _check_resumable(checkpoint: Path, config: PretrainConfig) -> int | None:
     return len(state["rng_by_rank"])
 
 
-def _check_process_count(saved_count: int | None, checkpoint: Path, processes: Processes) -> None:
+def _check_process_count(saved_count: int | None, checkpoint: Path | None, processes: Processes) -> None:
     if saved_count is not None and saved_count != processes.count:
         raise ValueError(
             f"{checkpoint}: this run was trained on {saved_count} process(es), not {processes.count}; resume "
@@ -338,6 +370,8 @@ def _save(run: _Run, out: Path, scenes: list[SceneViews], config: PretrainConfig
     if not run.processes.is_main:
         return out / "encoder.pt"
     write_atomically(out / "checkpoint.pt", lambda path: torch.save(run.state(rng_by_rank), path))
+    portable = run.portable_state(rng_by_rank)
+    write_atomically(out / portable_checkpoint.FILE_NAME, lambda path: torch.save(portable, path))
     weights = {name: tensor.half() for name, tensor in run.encoder.state_dict().items()}
     write_atomically(out / "encoder.pt", lambda path: torch.save(weights, path))
     write_text_atomically(out / "encoder.json", json.dumps(_record(run, scenes, config), indent=2) + "\n")
@@ -347,7 +381,9 @@ def _save(run: _Run, out: Path, scenes: list[SceneViews], config: PretrainConfig
 def pretrain_encoder(
     out: Path, config: PretrainConfig, device: torch.device, arguments: list[str] | None = None
 ) -> PretrainResult:
-    """Train (or resume training) in `out`; writes checkpoint.pt, encoder.pt and encoder.json.
+    """Train (or resume training) in `out`; writes checkpoint.pt, its portable copy without the
+    heads (`portable_checkpoint`), encoder.pt and encoder.json. A run resumes from checkpoint.pt,
+    or from the portable copy alone, with fresh heads.
 
     Under `torchrun` every process runs this; they train one model together. `arguments`
     (those after `scrpriors`) make the record's command; None when called from Python."""
@@ -358,12 +394,12 @@ def pretrain_encoder(
             f"--width and --height must be multiples of {OUTPUT_STRIDE}, not {config.width}x{config.height}"
         )
     # The saved run is compared first: a refused resume renders and reads nothing.
-    saved_count = _check_resumable(out / "checkpoint.pt", config)
+    saved_count = _check_resumable(_saved_checkpoint(out), config)
     scan_frames = select_scan_frames(config.scenes, config)
     initial = _initial_encoder(config)
     processes, device = distributed.join(device)
     try:
-        _check_process_count(saved_count, out / "checkpoint.pt", processes)
+        _check_process_count(saved_count, _saved_checkpoint(out), processes)
         return _train(out, config, device, processes, scan_frames, initial, arguments)
     finally:
         distributed.leave(processes)
@@ -395,13 +431,18 @@ def _train(
     # parameters there, whichever device the checkpoint was written on.
     run.encoder.to(device, memory_format=torch.channels_last)
     run.heads.to(device)
-    checkpoint = out / "checkpoint.pt"
-    if checkpoint.is_file():
+    checkpoint = _saved_checkpoint(out)
+    if checkpoint is not None:
         run.restore(torch.load(checkpoint, map_location="cpu", weights_only=True))
         logger.info("resuming from step %d of %d (%s)", run.step, config.steps, checkpoint)
     if not run.history and processes.is_main:
         run.history.append({"step": 0, **_validate(run.encoder, validation, device)})
     run.sessions.append(_new_session(run, config, device, arguments))
+    if checkpoint is not None and checkpoint.name == portable_checkpoint.FILE_NAME:
+        run.sessions[-1]["heads"] = (
+            f"fresh: resumed from {portable_checkpoint.FILE_NAME}, which keeps none; the learning rates warmed up "
+            f"again over {config.warmup_steps} steps from step {run.step}"
+        )
     clock = RunClock(run.seconds, config.checkpoint_minutes, config.max_minutes)
     parameters = [*run.encoder.parameters(), *run.heads.parameters()]
     bar = progress(config.steps, "pretrain", "step", initial=run.step, leave=True, shown=processes.is_main)
