@@ -164,12 +164,13 @@ class _Run:
         if "heads" in state:
             self.heads.load_state_dict(state["heads"])
             self.optimizer.load_state_dict(state["optimizer"])
+            self.warmup_from = state.get("warmup_from", 0)
         else:
             portable_checkpoint.restore_encoder_moments(self.encoder, self.optimizer, state["encoder_moments"])
+            self.warmup_from = state["step"]
         if self.scaler.is_enabled() and state.get("scaler"):
             self.scaler.load_state_dict(state["scaler"])
         self.step, self.seconds, self.history = state["step"], state["seconds"], state["history"]
-        self.warmup_from = state.get("warmup_from", 0) if "heads" in state else self.step
         self.sessions = state["sessions"]
         self.origin = state.get("origin")  # as it was when the run began, even if that file has changed since
         rng = state["rng_by_rank"][self.processes.rank]
@@ -394,12 +395,13 @@ def pretrain_encoder(
             f"--width and --height must be multiples of {OUTPUT_STRIDE}, not {config.width}x{config.height}"
         )
     # The saved run is compared first: a refused resume renders and reads nothing.
-    saved_count = _check_resumable(_saved_checkpoint(out), config)
+    saved = _saved_checkpoint(out)
+    saved_count = _check_resumable(saved, config)
     scan_frames = select_scan_frames(config.scenes, config)
     initial = _initial_encoder(config)
     processes, device = distributed.join(device)
     try:
-        _check_process_count(saved_count, _saved_checkpoint(out), processes)
+        _check_process_count(saved_count, saved, processes)
         return _train(out, config, device, processes, scan_frames, initial, arguments)
     finally:
         distributed.leave(processes)
