@@ -16,8 +16,10 @@ pseudo ground truth for the split's 1000 images and rescores against it:
 2. The model is aligned to the dataset's poses by a similarity (RANSAC on camera centres,
    then least squares with the cameras' axes): metric scale and the dataset's frame.
 3. It prints how far the two ground truths lie apart, writes OUT/mapping and OUT/query with
-   the SfM poses (images, depth and calibration linked to the b100 split's files), and
-   scores each --poses file (queries of the b100 split) against both.
+   the SfM poses (images, depth and calibration linked to the b100 split's files),
+   OUT/poses.txt with the same poses as a pose list (`--pose-list`, named as the frames of
+   ../shared/data/7scenes-redkitchen; benchmarks/specs/redkitchen-b100-sfm-poses.txt is
+   one), and scores each --poses file (queries of the b100 split) against both.
 4. With --reference, a pose list of the official SfM pseudo ground truth
    (`redkitchen_train.txt` of Brachmann et al., or an excerpt of it; b100's 1000 frames are
    frames 0-999 of its `seq-01`), it also scores both ground truths and each --poses file
@@ -32,7 +34,8 @@ pseudo ground truth for the split's 1000 images and rescores against it:
         [--reference redkitchen_train.txt [--sequence seq-01]]
 
 Then `python benchmarks/redkitchen.py --out runs/redkitchen-b100-sfm --priors none` maps with
-the SfM poses and scores against them: ACE's protocol.
+the SfM poses and scores against them: ACE's protocol. So does `scrpriors benchmark` with
+the pose list (benchmarks/specs/encoders-redkitchen.toml).
 """
 
 from __future__ import annotations
@@ -40,11 +43,13 @@ from __future__ import annotations
 import argparse
 import re
 import shutil
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from scrpriors.atomic import write_text_atomically
 from scrpriors.data import load_scene
 from scrpriors.data.ace_format import write_frame_geometry
 from scrpriors.data.pose_list import read_pose_list
@@ -52,9 +57,10 @@ from scrpriors.data.scene import DatasetError, Frame
 from scrpriors.eval.alignment import Similarity, robust_similarity
 from scrpriors.eval.metrics import AccuracySummary, summarise
 from scrpriors.geometry import pose_errors, rotation_angle_deg
-from scrpriors.localize.pose_file import read_pose_file
+from scrpriors.localize.pose_file import read_pose_file, world_to_cam_fields
 
 SPLITS = ("mapping", "query")
+POSE_LIST = "poses.txt"
 MAX_NEIGHBOUR_M = 0.75
 MAX_NEIGHBOUR_DEG = 30.0
 TIME_OFFSETS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
@@ -251,6 +257,15 @@ def write_split(frames: dict[str, Frame], pseudo: dict[str, np.ndarray], out: Pa
         write_frame_geometry(out / part, stem, pseudo[name], frame.intrinsics)
 
 
+def write_pose_list(pseudo: dict[str, np.ndarray], path: Path, command: str) -> Path:
+    """The SfM poses as a pose list (`NAME qw qx qy qz tx ty tz`, world-to-camera) naming
+    the frames as the RedKitchen folder does, so that `--pose-list` applies them there."""
+    lines = [f"# SfM pseudo ground truth of RedKitchen b100's 1000 frames, made by: {command}\n"]
+    for name in sorted(pseudo, key=_frame_number):
+        lines.append(f"frame-{_frame_number(name):06d}.color.jpg {world_to_cam_fields(pseudo[name])}\n")
+    return write_text_atomically(path, "".join(lines))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--split", type=Path, default=Path("runs/redkitchen-b100"), help="the b100 split's folder")
@@ -279,6 +294,7 @@ def main() -> None:
     posed = run_colmap(frames, truth, args.out / "colmap", args.neighbours)
     pseudo = align_to_truth(posed, truth)
     write_split(frames, pseudo, args.out)
+    write_pose_list(pseudo, args.out / POSE_LIST, "python " + " ".join(sys.argv))
     print("\nSfM pseudo ground truth against the dataset's poses\n" + HEADER)
     for part in SPLITS:
         subset = {n: t for n, t in truth.items() if n.startswith(part)}

@@ -91,7 +91,7 @@ clusters = 2
         mine = {r["seed"]: r["metrics"] for r in results if (r["method"], r["prior"]) == (method, prior)}
         baseline = {r["seed"]: r["metrics"] for r in results if (r["method"], r["prior"]) == (method, "none")}
         assert row["seeds"] == "2"
-        for key in ("median_cm", "within_10cm5deg"):
+        for key in ("median_cm", "within_10cm5deg", "within_1cm1deg"):
             mean, se = _mean_and_se([mine[seed][key] for seed in (0, 1)])
             assert float(row[key]) == pytest.approx(mean) and float(row[key + "_se"]) == pytest.approx(se)
             if prior == "none":
@@ -249,6 +249,8 @@ BAD_SPECS = {
                                  "[method.ace]: iterations = 'many'", "expected an integer"),
     "setting of another prior": ('methods = ["ace"]\n[prior.none]\nlaplace_mu = 2.0\n' + SCENE,
                                  "--laplace-mu does not apply to --prior none", "--prior laplace-nll"),
+    "missing encoder file": ('methods = ["ace"]\n[method.ace]\nencoder = "{room}/encoder.pt"\n' + SCENE,
+                             "[method.ace] encoder: ", "encoder.pt: encoder weights not found"),
     "unrecognised layout": ('methods = ["ace"]\n[[scenes]]\npath = "{room}/points.ply"\n',
                             "a file, but not a video file", "--layout ace: an ACE split"),
 }
@@ -351,6 +353,7 @@ SHIPPED_SPECS = Path(__file__).resolve().parents[1] / "benchmarks" / "specs"
         ("paper-7scenes-relocalization.toml", 7 * 2 * 6 * 5, {"ace", "glace"}, 6),
         ("paper-indoor6-relocalization.toml", 6 * 2 * 4 * 5, {"ace", "glace"}, 4),
         ("redkitchen-priors.toml", 2, {"ace"}, 2),
+        ("encoders-redkitchen.toml", 2 * 2 * 2, {"ace"}, 1),
     ],
 )
 def test_shipped_specs_plan_the_papers_tables(name, runs, kinds, priors):
@@ -361,3 +364,16 @@ def test_shipped_specs_plan_the_papers_tables(name, runs, kinds, priors):
     assert len({r.prior for r in planned}) == priors and len({r.id for r in planned}) == runs
     if name.startswith("paper-"):
         assert {r.mapping.preset if r.mapping else r.reconstruct.preset for r in planned} == {"paper"}
+
+
+def test_the_encoders_specs_pseudo_ground_truth_poses_every_frame_a_few_cm_from_the_datasets_own(data_dir):
+    """The SfM poses the encoders spec maps and scores with: all 1000 RedKitchen frames, in the
+    dataset's metric frame (aligned to it), and not the dataset's poses under another name."""
+    spec = read_spec(SHIPPED_SPECS / "encoders-redkitchen.toml")
+    sfm = next(scene for scene in spec.scenes if scene.pose_list is not None)
+    dataset = load_scene(data_dir / "7scenes-redkitchen")
+    pseudo = load_scene(data_dir / "7scenes-redkitchen", pose_list=sfm.pose_list)
+    offsets_m = [np.linalg.norm(a.cam_to_world[:3, 3] - b.cam_to_world[:3, 3])
+                 for a, b in zip(pseudo.frames, dataset.frames, strict=True)]
+    assert len(offsets_m) == 1000 and 0.01 < np.median(offsets_m) < 0.10
+    assert sfm.pose_list == sfm.query_pose_list

@@ -25,6 +25,7 @@ METRICS = (
     Metric("within_10cm5deg", "10cm/5deg %", 1),
     Metric("within_5cm5deg", "5cm/5deg %", 1),
     Metric("within_2cm2deg", "2cm/2deg %", 1),
+    Metric("within_1cm1deg", "1cm/1deg %", 1),
     Metric("within_10cm10deg", "10cm/10deg %", 1),
     Metric("median_cm", "median cm", 1),
     Metric("median_deg", "median deg", 2),

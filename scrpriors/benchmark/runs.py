@@ -9,6 +9,7 @@ import hashlib
 import json
 import re
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from scrpriors.benchmark.options import build, settings_of
@@ -16,6 +17,7 @@ from scrpriors.benchmark.spec import MethodSpec, SceneSpec, SpecError, SweepSpec
 from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
+from scrpriors.nets.encoder import load_encoder
 from scrpriors.settings import config_with_preset
 from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
 from scrpriors.sfm.config import ReconstructConfig
@@ -145,3 +147,18 @@ def plan_runs(spec: SweepSpec, preset: str) -> list[Run]:
                         runs.append(Run(identity, scene, method.name, method.kind, prior, subsample, seed,
                                         spec.device, mapping, located, reconstruct))
     return runs
+
+
+def check_encoders(source: Path, runs: list[Run]) -> None:
+    """Load each encoder the runs of the spec `source` name, once, so that a missing or wrong
+    weights file is refused before the first run starts rather than hours into the sweep."""
+    checked = set()
+    for run in runs:
+        encoder = (run.reconstruct or run.mapping).encoder
+        if encoder in checked:
+            continue
+        checked.add(encoder)
+        try:
+            load_encoder(encoder)
+        except (OSError, ValueError) as error:
+            raise SpecError(f"{source}: [method.{run.method}] encoder: {error}") from None
