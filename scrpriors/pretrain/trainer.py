@@ -402,13 +402,14 @@ def pretrain_encoder(
     processes, device = distributed.join(device)
     try:
         _check_process_count(saved_count, saved, processes)
-        return _train(out, config, device, processes, scan_frames, initial, arguments)
+        return _train(out, saved, config, device, processes, scan_frames, initial, arguments)
     finally:
         distributed.leave(processes)
 
 
 def _train(
     out: Path,
+    checkpoint: Path | None,
     config: PretrainConfig,
     device: torch.device,
     processes: Processes,
@@ -433,8 +434,7 @@ def _train(
     # parameters there, whichever device the checkpoint was written on.
     run.encoder.to(device, memory_format=torch.channels_last)
     run.heads.to(device)
-    checkpoint = _saved_checkpoint(out)
-    if checkpoint is not None:
+    if checkpoint is not None:  # the one `_check_resumable` accepted
         run.restore(torch.load(checkpoint, map_location="cpu", weights_only=True))
         logger.info("resuming from step %d of %d (%s)", run.step, config.steps, checkpoint)
     if not run.history and processes.is_main:
