@@ -251,6 +251,12 @@ BAD_SPECS = {
                                  "--laplace-mu does not apply to --prior none", "--prior laplace-nll"),
     "missing encoder file": ('methods = ["ace"]\n[method.ace]\nencoder = "{room}/encoder.pt"\n' + SCENE,
                              "[method.ace] encoder: ", "encoder.pt: encoder weights not found"),
+    "missing diffusion prior file": ('methods = ["ace"]\npriors = ["diffusion"]\n[prior.diffusion]\n'
+                                     'diffusion_prior = "{room}/prior.pt"\n' + SCENE,
+                                     "[method.ace] diffusion_prior: ", "prior.pt: diffusion prior not found"),
+    "missing depth network file": ('methods = ["ace"]\npriors = ["mono-laplace"]\n[prior.mono-laplace]\n'
+                                   'depth_network = "{room}/depth.pt"\n' + SCENE,
+                                   "[method.ace] depth_network: ", "depth.pt: depth network not found"),
     "unrecognised layout": ('methods = ["ace"]\n[[scenes]]\npath = "{room}/points.ply"\n',
                             "a file, but not a video file", "--layout ace: an ACE split"),
 }

@@ -12,12 +12,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from scrpriors.benchmark.options import build, settings_of
 from scrpriors.benchmark.spec import MethodSpec, SceneSpec, SpecError, SweepSpec
 from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
+from scrpriors.monodepth.network import load_depth_network
 from scrpriors.nets.encoder import load_encoder
+from scrpriors.prior_models.diffusion_model import load_diffusion_model
 from scrpriors.settings import config_with_preset
 from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
 from scrpriors.sfm.config import ReconstructConfig
@@ -149,16 +153,35 @@ def plan_runs(spec: SweepSpec, preset: str) -> list[Run]:
     return runs
 
 
-def check_encoders(source: Path, runs: list[Run]) -> None:
-    """Load each encoder the runs of the spec `source` name, once, so that a missing or wrong
-    weights file is refused before the first run starts rather than hours into the sweep."""
+def _weight_files(run: Run) -> list[tuple[str, str]]:
+    """The (setting, value) pairs of the weights files `run` reads: its encoder, and the
+    diffusion prior or depth network where its prior or its seed uses one."""
+    config = run.reconstruct or run.mapping
+    files = [("encoder", config.encoder)]
+    if config.prior == "diffusion":
+        files.append(("diffusion_prior", config.diffusion_prior))
+    seeds_with_network = run.reconstruct is not None and run.reconstruct.seed_without_depth == "network"
+    if config.prior == "mono-laplace" or seeds_with_network:
+        files.append(("depth_network", config.depth_network))
+    return files
+
+
+def check_weight_files(source: Path, runs: list[Run]) -> None:
+    """Load each weights file (encoder, diffusion prior, depth network) the runs of the spec
+    `source` read, once, so that a missing or wrong file is refused before the first run starts
+    rather than hours into the sweep."""
+    loaders = {
+        "encoder": load_encoder,
+        "diffusion_prior": load_diffusion_model,
+        "depth_network": lambda value: load_depth_network(value, torch.device("cpu")),
+    }
     checked = set()
     for run in runs:
-        encoder = (run.reconstruct or run.mapping).encoder
-        if encoder in checked:
-            continue
-        checked.add(encoder)
-        try:
-            load_encoder(encoder)
-        except (OSError, ValueError) as error:
-            raise SpecError(f"{source}: [method.{run.method}] encoder: {error}") from None
+        for setting, value in _weight_files(run):
+            if (setting, value) in checked:
+                continue
+            checked.add((setting, value))
+            try:
+                loaders[setting](value)
+            except (OSError, ValueError) as error:
+                raise SpecError(f"{source}: [method.{run.method}] {setting}: {error}") from None

@@ -11,7 +11,7 @@ from scrpriors.benchmark.config import BenchmarkConfig
 from scrpriors.benchmark.execute import read_result
 from scrpriors.benchmark.report import write_report
 from scrpriors.benchmark.results import Row, summarise
-from scrpriors.benchmark.runs import check_encoders, plan_runs
+from scrpriors.benchmark.runs import check_weight_files, plan_runs
 from scrpriors.benchmark.scenes import check_scenes
 from scrpriors.benchmark.spec import read_spec
 from scrpriors.output_paths import check_output_folder
@@ -33,7 +33,7 @@ def run_benchmark(spec_path: Path, out: Path, config: BenchmarkConfig, preset: s
     spec = read_spec(spec_path)
     runs = plan_runs(spec, preset)
     check_scenes(spec.source, runs)
-    check_encoders(spec.source, runs)
+    check_weight_files(spec.source, runs)
     out = check_output_folder(Path(out), "the benchmark")
     finished = {run.id: result for run in runs if (result := read_result(out, run)) is not None}
     pending = [run for run in runs if run.id not in finished]
