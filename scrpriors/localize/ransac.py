@@ -34,6 +34,12 @@ class RansacConfig:
         "on its inliers among all of them (0: score on all)",
         minimum=0,
     )
+    refine_scale_px: float = setting(
+        5.0,
+        "poselib: scale of the Cauchy loss that refines the best pose on its inliers, pixels (5: half the "
+        "default threshold, poselib's own choice)",
+        above=0,
+    )
     hypotheses: int = setting(64, "dsac: number of pose hypotheses scored", minimum=1)
     refinement_rounds: int = setting(100, "dsac: most rounds of inlier re-selection and PnP refinement", minimum=0)
     seed: int = setting(0, "seed of the random minimal sets", minimum=0)
@@ -73,15 +79,18 @@ def solve_poselib(
         "min_iterations": config.min_iterations,
         "seed": config.seed,
     }
+    # Explicit, because poselib's two entry points differ: estimate_absolute_pose refines at half
+    # the threshold, refine_absolute_pose at 1 px.
+    refinement = {"loss_type": "CAUCHY", "loss_scale": config.refine_scale_px}
     pixels_n2, coords_n3 = pixels_n2.astype(np.float64), coords_n3.astype(np.float64)
     if not 0 < config.scored_points < len(pixels_n2):
-        pose, info = poselib.estimate_absolute_pose(pixels_n2, coords_n3, camera, ransac, {})
+        pose, info = poselib.estimate_absolute_pose(pixels_n2, coords_n3, camera, ransac, refinement)
         return PoseEstimate(invert_pose(_poselib_world_to_cam(pose)), int(info["num_inliers"]))
     subset = np.random.default_rng(config.seed).choice(len(pixels_n2), config.scored_points, replace=False)
-    pose, _ = poselib.estimate_absolute_pose(pixels_n2[subset], coords_n3[subset], camera, ransac, {})
+    pose, _ = poselib.estimate_absolute_pose(pixels_n2[subset], coords_n3[subset], camera, ransac, refinement)
     inliers = reprojects_within(pixels_n2, coords_n3, intrinsics, _poselib_world_to_cam(pose), config.threshold_px)
     if inliers.sum() > 3:
-        pose, _ = poselib.refine_absolute_pose(pixels_n2[inliers], coords_n3[inliers], pose, camera, {})
+        pose, _ = poselib.refine_absolute_pose(pixels_n2[inliers], coords_n3[inliers], pose, camera, refinement)
     world_to_cam = _poselib_world_to_cam(pose)
     inliers = reprojects_within(pixels_n2, coords_n3, intrinsics, world_to_cam, config.threshold_px)
     return PoseEstimate(invert_pose(world_to_cam), int(inliers.sum()))
