@@ -30,9 +30,6 @@ SETTINGS = {
     "poselib 4000 its, 2000 scored": replace(RansacConfig(), scored_points=2000),
     "poselib 4000 its, 1000 scored": replace(RansacConfig(), scored_points=1000),
     "poselib 4000 its, 500 scored": replace(RansacConfig(), scored_points=500),
-    "poselib, refined at 2 px": replace(RansacConfig(), refine_scale_px=2.0),
-    "poselib, refined at 1 px": replace(RansacConfig(), refine_scale_px=1.0),
-    "poselib, refined at 0.5 px": replace(RansacConfig(), refine_scale_px=0.5),
     "dsac 64 hyps": replace(RansacConfig(), solver="dsac"),
 }
 

@@ -34,12 +34,6 @@ class RansacConfig:
         "on its inliers among all of them (0: score on all)",
         minimum=0,
     )
-    refine_scale_px: float = setting(
-        5.0,
-        "poselib: scale of the Cauchy loss that refines the best pose on its inliers, pixels (5: half the "
-        "default threshold, poselib's own choice)",
-        above=0,
-    )
     hypotheses: int = setting(64, "dsac: number of pose hypotheses scored", minimum=1)
     refinement_rounds: int = setting(100, "dsac: most rounds of inlier re-selection and PnP refinement", minimum=0)
     seed: int = setting(0, "seed of the random minimal sets", minimum=0)
@@ -79,9 +73,10 @@ def solve_poselib(
         "min_iterations": config.min_iterations,
         "seed": config.seed,
     }
-    # Explicit, because poselib's two entry points differ: estimate_absolute_pose refines at half
-    # the threshold, refine_absolute_pose at 1 px.
-    refinement = {"loss_type": "CAUCHY", "loss_scale": config.refine_scale_px}
+    # poselib's two entry points refine with different Cauchy scales by default (estimate_absolute_pose
+    # at half the threshold, refine_absolute_pose at 1 px): one explicit scale keeps the subset's path
+    # the same refinement as the full one. Tighter scales were measured and did not help.
+    refinement = {"loss_type": "CAUCHY", "loss_scale": 0.5 * config.threshold_px}
     pixels_n2, coords_n3 = pixels_n2.astype(np.float64), coords_n3.astype(np.float64)
     if not 0 < config.scored_points < len(pixels_n2):
         pose, info = poselib.estimate_absolute_pose(pixels_n2, coords_n3, camera, ransac, refinement)
