@@ -55,7 +55,9 @@ def main() -> None:
     print(
         f"{len(scene)} queries; image loading {np.mean(load_ms):.1f} ms, network {np.mean(net_ms):.1f} ms per query\n"
     )
-    print("| setting | 5cm/5deg % | 2cm/2deg % | 1cm/1deg % | median cm / deg | solver ms mean | median | end-to-end ms |")
+    print(
+        "| setting | 5cm/5deg % | 2cm/2deg % | 1cm/1deg % | median cm / deg | solver ms mean | median | end-to-end ms |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name in args.settings:
         errors, solver_ms = [], []
