@@ -369,12 +369,13 @@ def test_a_run_carried_by_its_portable_checkpoint_alone_resumes_with_its_encoder
     assert "heads" not in saved and saved["step"] == 1
     encoder_tensors = len(saved["encoder_moments"]["exp_avg"])
     (out / "checkpoint.pt").unlink()
-    # An update too small to change fp16 weights: they are the interrupted run's only if the
-    # encoder was restored rather than initialised again.
+    # An update too small to move fp16 weights but by a rounding at the smallest subnormals (a
+    # weight at a rounding boundary can flip): they are the interrupted run's only if the encoder
+    # was restored rather than initialised again, which would move them by about 1e-2.
     resumed = pretrain_encoder(out, replace(TINY, steps=2, lr=1e-12, head_lr=1e-12), device)
     assert resumed.step == 2
     after = torch.load(resumed.weights, weights_only=True)
-    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert max((before[k].float() - after[k].float()).abs().max().item() for k in before) < 1e-6
     moments = torch.load(out / "checkpoint.pt", weights_only=True)["optimizer"]["state"]
     steps = [int(moments[index]["step"]) for index in sorted(moments)]
     assert encoder_tensors and steps == [2] * encoder_tensors + [1] * (len(steps) - encoder_tensors)
