@@ -19,6 +19,7 @@ from scrpriors.benchmark.spec import MethodSpec, SceneSpec, SpecError, SweepSpec
 from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
+from scrpriors.mapping.priors import PRIORS
 from scrpriors.monodepth.network import load_depth_network
 from scrpriors.nets.encoder import load_encoder
 from scrpriors.prior_models.diffusion_model import load_diffusion_model
@@ -153,28 +154,28 @@ def plan_runs(spec: SweepSpec, preset: str) -> list[Run]:
     return runs
 
 
+WEIGHT_FILE_LOADERS = {
+    "encoder": load_encoder,
+    "diffusion_prior": load_diffusion_model,
+    "depth_network": lambda value: load_depth_network(value, torch.device("cpu")),
+}
+"""The settings that name a weights file, each with what reads it (and refuses a wrong one)."""
+
+
 def _weight_files(run: Run) -> list[tuple[str, str]]:
-    """The (setting, value) pairs of the weights files `run` reads: its encoder, and the
-    diffusion prior or depth network where its prior or its seed uses one."""
+    """The (setting, value) pairs of the weights files `run` reads: its encoder, those its prior's
+    settings name (`PRIORS`), and the depth network where the reconstruction's seed uses it."""
     config = run.reconstruct or run.mapping
-    files = [("encoder", config.encoder)]
-    if config.prior == "diffusion":
-        files.append(("diffusion_prior", config.diffusion_prior))
-    seeds_with_network = run.reconstruct is not None and run.reconstruct.seed_without_depth == "network"
-    if config.prior == "mono-laplace" or seeds_with_network:
-        files.append(("depth_network", config.depth_network))
-    return files
+    read = {"encoder", *PRIORS[config.prior].settings}
+    if run.reconstruct is not None and run.reconstruct.seed_without_depth == "network":
+        read.add("depth_network")
+    return [(setting, getattr(config, setting)) for setting in WEIGHT_FILE_LOADERS if setting in read]
 
 
 def check_weight_files(source: Path, runs: list[Run]) -> None:
     """Load each weights file (encoder, diffusion prior, depth network) the runs of the spec
     `source` read, once, so that a missing or wrong file is refused before the first run starts
     rather than hours into the sweep."""
-    loaders = {
-        "encoder": load_encoder,
-        "diffusion_prior": load_diffusion_model,
-        "depth_network": lambda value: load_depth_network(value, torch.device("cpu")),
-    }
     checked = set()
     for run in runs:
         for setting, value in _weight_files(run):
@@ -182,6 +183,6 @@ def check_weight_files(source: Path, runs: list[Run]) -> None:
                 continue
             checked.add((setting, value))
             try:
-                loaders[setting](value)
+                WEIGHT_FILE_LOADERS[setting](value)
             except (OSError, ValueError) as error:
                 raise SpecError(f"{source}: [method.{run.method}] {setting}: {error}") from None
