@@ -24,6 +24,7 @@ from scrpriors.benchmark.spec import read_spec
 from scrpriors.data import load_scene
 from scrpriors.data.synthetic.generate import SynthConfig, synthesize_scene
 from scrpriors.geometry import invert_pose
+from scrpriors.nets.encoder import SHIPPED, SHIPPED_GENERATIONS
 from scrpriors.sfm.poses_file import PoseEntry
 
 TINY_MAP = "iterations = 20\nbuffer_size = 4096\nbatch_size = 512\nshort_side = 128\n"
@@ -225,6 +226,26 @@ def test_run_ids_change_with_what_changes_a_result_only(tmp_path):
     assert ids(base + '\ndevice = "cpu"\n[method.ace]\ncheckpoint_seconds = 5') == first, "where it runs is no part"
     changed = ids(base + "\n[method.ace]\niterations = 7")
     assert [a == b for a, b in zip(first, changed, strict=True)] == [r.startswith("scene_reconstruct") for r in first]
+
+
+def test_run_ids_change_with_the_contents_of_the_weights_they_read(tmp_path, monkeypatch):
+    """A run of weights named 'scrpriors' or by a path must not reuse a result of other weights
+    under the same name: new shipped weights, or a file trained again in place."""
+    def ids(text):
+        spec = tmp_path / "spec.toml"
+        spec.write_text('methods = ["ace", "reconstruct"]\n' + text + '\n[[scenes]]\npath = "scene"\n')
+        return [run.id for run in plan_runs(read_spec(spec), "cpu")]
+
+    weights = tmp_path / "encoder.pt"
+    weights.write_bytes(b"first weights")
+    named = f'[method.ace]\nencoder = "{weights}"'
+    before = ids(named)
+    weights.write_bytes(b"weights trained again")  # another size: the digest is cached by size and time
+    after = ids(named)
+    assert after[0] != before[0] and after[1] == before[1], "only the run that reads the file"
+    shipped = ids("")
+    monkeypatch.setitem(SHIPPED_GENERATIONS, SHIPPED, weights)
+    assert all(a != b for a, b in zip(ids(""), shipped, strict=True)), "both read the shipped encoder"
 
 
 def _free_port() -> int:

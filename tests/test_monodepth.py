@@ -81,7 +81,7 @@ def test_the_shipped_network_beat_its_start_on_held_out_rooms():
     start, end = record["validation_at_start"], record["validation"]
     assert end["abs_rel"] < 0.8 * start["abs_rel"] and end["abs_rel_median_scaled"] < start["abs_rel_median_scaled"]
     assert not record["data"]["seven_scenes_used"]
-    load_depth_network("scrpriors", torch.device("cpu"))  # the shipped encoder's own
+    load_depth_network("scrpriors", torch.device("cpu"))  # on the shipped encoder it was trained on, any generation
 
 
 def test_resuming_with_other_rooms_is_refused_before_rendering(trained, tmp_path):

@@ -3,7 +3,14 @@ import torch
 from torch import nn
 
 from scrpriors.mapfile import load_map, save_map
-from scrpriors.nets.encoder import Encoder, load_encoder
+from scrpriors.nets.encoder import (
+    SHIPPED,
+    Encoder,
+    EncoderIdentity,
+    load_encoder,
+    load_recorded_encoder,
+    weights_digest,
+)
 from scrpriors.nets.head import Head
 from scrpriors.runtime import CPU_PRECISION_VARIABLE, CPU_PRECISIONS, cpu_has_native_bf16, inference_context
 
@@ -136,11 +143,34 @@ def test_dense_sift_is_a_stride_8_feature_map_that_follows_the_image():
 
 
 def test_shipped_encoder_loads_by_name():
-    from scrpriors.nets.encoder import SHIPPED, SHIPPED_WEIGHTS
+    from scrpriors.nets.encoder import SHIPPED_WEIGHTS
 
     encoder, identity = load_encoder(SHIPPED)
     assert identity.source == SHIPPED and SHIPPED_WEIGHTS.stat().st_size <= 12 * 2**20
     assert encoder(torch.zeros(1, 1, 16, 16)).shape == (1, 512, 2, 2)
+
+
+def test_a_map_of_the_first_shipped_encoder_finds_it_by_its_digest():
+    """Maps made before the encoder changed record 'scrpriors' and the old digest: they must
+    still localize with the weights they were trained on, and a digest no generation has is
+    refused, naming it."""
+    first, current = load_encoder("scrpriors-v1")[1], load_encoder(SHIPPED)[1]
+    assert first.source == "scrpriors-v1" and first.sha256 != current.sha256
+    assert first.sha256.startswith("a543847f"), "the weights every map made before 2026-12-25 records"
+    assert weights_digest(load_recorded_encoder(EncoderIdentity(SHIPPED, first.sha256))) == first.sha256
+    assert weights_digest(load_recorded_encoder(current)) == current.sha256
+    with pytest.raises(ValueError, match=r"no shipped encoder \(scrpriors, scrpriors-v1\) has .* 000000000000"):
+        load_recorded_encoder(EncoderIdentity(SHIPPED, "0" * 64))
+
+
+def test_localize_uses_the_encoder_an_old_map_records_and_names_a_wrong_override(tmp_path):
+    from scrpriors.localize.localizer import ScenePredictor
+
+    first = load_encoder("scrpriors-v1")[1]
+    save_map(tmp_path / "old.map.pt", [Head(torch.zeros(3), 1)], EncoderIdentity(SHIPPED, first.sha256), {})
+    ScenePredictor(tmp_path / "old.map.pt", device="cpu")
+    with pytest.raises(ValueError, match=r"--encoder scrpriors \(digest .*leave out --encoder"):
+        ScenePredictor(tmp_path / "old.map.pt", SHIPPED, device="cpu")
 
 
 def _layers(seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, nn.Conv2d, torch.Tensor]:

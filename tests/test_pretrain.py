@@ -343,16 +343,17 @@ def test_torchrun_launches_the_cli_and_a_resume_needs_the_same_process_count(tmp
         pretrain_encoder(out, replace(TINY, steps=5), torch.device("cpu"))
 
 
-def test_the_cli_fine_tunes_the_shipped_weights_and_stops_at_max_minutes(tmp_path):
-    """`--init-encoder scrpriors` (the shipped weights, by name) and `--max-minutes`, as the README
-    gives them: a run given no time stops after its first step with a checkpoint to resume from."""
-    from scrpriors.nets.encoder import SHIPPED
-
+@pytest.mark.parametrize("shipped", ["scrpriors", "scrpriors-v1"])
+def test_the_cli_fine_tunes_the_shipped_weights_and_stops_at_max_minutes(shipped, tmp_path):
+    """`--init-encoder scrpriors` (the shipped weights, by name; `scrpriors-v1` the first ones)
+    and `--max-minutes`, as the README gives them: a run given no time stops after its first
+    step with a checkpoint to resume from."""
     out = tmp_path / "fine-tune"
-    args = ["pretrain-encoder", "--out", str(out), "--init-encoder", "scrpriors", "--max-minutes", "0"]
+    args = ["pretrain-encoder", "--out", str(out), "--init-encoder", shipped, "--max-minutes", "0"]
     assert main([*args, *_options(TINY)]) == 0
     record = json.loads((out / "encoder.json").read_text())
-    assert record["initialised_from"]["sha256"] == load_encoder(SHIPPED)[1].sha256
+    assert record["initialised_from"]["source"] == shipped
+    assert record["initialised_from"]["sha256"] == load_encoder(shipped)[1].sha256
     assert record["runs"][0]["to_step"] == 1 < TINY.steps and (out / "checkpoint.pt").is_file()
 
 

@@ -1,13 +1,15 @@
 """The runs of a sweep: every seed x scene x subsample x method x prior, each with the configs
 of its stages, built (so checked) before any run starts, and an id that changes with
-anything that changes its result."""
+anything that changes its result, the contents of the weights files it reads included."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import re
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,8 +22,9 @@ from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
-from scrpriors.monodepth.network import load_depth_network
-from scrpriors.nets.encoder import load_encoder
+from scrpriors.monodepth.network import SHIPPED_DEPTH, load_depth_network
+from scrpriors.nets.encoder import SHIPPED, SHIPPED_GENERATIONS, load_encoder
+from scrpriors.prior_models.diffusion_model import SHIPPED as SHIPPED_PRIORS
 from scrpriors.prior_models.diffusion_model import load_diffusion_model
 from scrpriors.settings import config_with_preset
 from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
@@ -118,13 +121,15 @@ def _identity(config: Any) -> dict[str, Any]:
 
 def run_id(scene: SceneSpec, method: MethodSpec, prior: str, subsample: str, seed: int, configs: list[Any]) -> str:
     """'SCENE_METHOD_PRIOR_SUBSAMPLE_seedN_HASH': readable, and the hash of the scene's
-    frames and every stage setting, so that a changed option is a new run, never a reused result."""
+    frames, every stage setting and the weights the first stage reads, so that a changed
+    option or weights file is a new run, never a reused result."""
     identity = {
         "scene": dataclasses.asdict(scene),
         "method": method.name,
         "kind": method.kind,
         "subsample": subsample,
         "configs": [_identity(config) for config in configs],
+        "weights": _weights_identity(configs[0]),
     }
     digest = hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:10]
     readable = [scene.name, method.name, prior, re.sub(r"[^A-Za-z0-9.-]", "-", subsample), f"seed{seed}"]
@@ -154,22 +159,55 @@ def plan_runs(spec: SweepSpec, preset: str) -> list[Run]:
     return runs
 
 
-WEIGHT_FILE_LOADERS = {
-    "encoder": load_encoder,
-    "diffusion_prior": load_diffusion_model,
-    "depth_network": lambda value: load_depth_network(value, torch.device("cpu")),
+@dataclass(frozen=True)
+class WeightsSetting:
+    """A setting that names a weights file: what reads it (and refuses a wrong one), and the
+    files that its shipped names stand for."""
+
+    load: Callable[[str], object]
+    shipped: Mapping[str, Path]
+
+    def file(self, value: str) -> Path:
+        """The file the setting's `value` reads: a shipped name's, else the path it is."""
+        return self.shipped.get(value, Path(value))
+
+
+WEIGHT_SETTINGS = {
+    "encoder": WeightsSetting(load_encoder, SHIPPED_GENERATIONS),
+    "diffusion_prior": WeightsSetting(load_diffusion_model, SHIPPED_PRIORS),
+    "depth_network": WeightsSetting(lambda value: load_depth_network(value, torch.device("cpu")),
+                                    {SHIPPED: SHIPPED_DEPTH}),
 }
-"""The settings that name a weights file, each with what reads it (and refuses a wrong one)."""
+"""The settings that name a weights file."""
 
 
-def _weight_files(run: Run) -> list[tuple[str, str]]:
-    """The (setting, value) pairs of the weights files `run` reads: its encoder, those its prior's
-    settings name (`PRIORS`), and the depth network where the reconstruction's seed uses it."""
-    config = run.reconstruct or run.mapping
+def _weights_read(config: MappingConfig | ReconstructConfig) -> list[tuple[str, str]]:
+    """The (setting, value) pairs of the weights files a run with `config` reads: its encoder,
+    those its prior's settings name (`PRIORS`), and the depth network where the
+    reconstruction's seed uses it."""
     read = {"encoder", *PRIORS[config.prior].settings}
-    if run.reconstruct is not None and run.reconstruct.seed_without_depth == "network":
+    if isinstance(config, ReconstructConfig) and config.seed_without_depth == "network":
         read.add("depth_network")
-    return [(setting, getattr(config, setting)) for setting in WEIGHT_FILE_LOADERS if setting in read]
+    return [(setting, getattr(config, setting)) for setting in WEIGHT_SETTINGS if setting in read]
+
+
+@functools.cache
+def _contents_digest(path: Path, size: int, mtime_ns: int) -> str:
+    """The file's sha256, read once per version of it (size and time are the cache's key only:
+    a fresh checkout has new times but the same digest)."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _weights_identity(config: MappingConfig | ReconstructConfig) -> dict[str, str | None]:
+    """The digest of each weights file a run reads, so that a retrained file, or new shipped
+    weights under the same name, makes a new run; None where the value names no file
+    ('random:0', 'dense-sift', or a missing file, which `check_weight_files` refuses)."""
+    identity = {}
+    for setting, value in _weights_read(config):
+        path = WEIGHT_SETTINGS[setting].file(value)
+        stat = path.stat() if path.is_file() else None
+        identity[setting] = None if stat is None else _contents_digest(path.resolve(), stat.st_size, stat.st_mtime_ns)
+    return identity
 
 
 def check_weight_files(source: Path, runs: list[Run]) -> None:
@@ -178,11 +216,11 @@ def check_weight_files(source: Path, runs: list[Run]) -> None:
     rather than hours into the sweep."""
     checked = set()
     for run in runs:
-        for setting, value in _weight_files(run):
+        for setting, value in _weights_read(run.reconstruct or run.mapping):
             if (setting, value) in checked:
                 continue
             checked.add((setting, value))
             try:
-                WEIGHT_FILE_LOADERS[setting](value)
+                WEIGHT_SETTINGS[setting].load(value)
             except (OSError, ValueError) as error:
                 raise SpecError(f"{source}: [method.{run.method}] {setting}: {error}") from None

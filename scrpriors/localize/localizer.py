@@ -19,7 +19,7 @@ from scrpriors.global_features.descriptor import FILE
 from scrpriors.localize.pose_file import pose_line, write_pose_file
 from scrpriors.localize.ransac import PoseEstimate, RansacConfig, estimate_pose
 from scrpriors.mapfile import load_map
-from scrpriors.nets.encoder import for_inference, load_encoder
+from scrpriors.nets.encoder import for_inference, load_encoder, load_recorded_encoder
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import SHORT_SIDE, image_features
 from scrpriors.output_paths import check_output_file
@@ -87,13 +87,16 @@ class ScenePredictor:
 
     def _encoder(self, override: str | None) -> nn.Module:
         recorded = self.scene_map.encoder
-        if override is None and recorded is None:
-            raise ValueError("this map is a bare ACE head that records no encoder; pass --encoder FILE")
-        encoder, identity = load_encoder(override or recorded.source)
+        if override is None:
+            if recorded is None:
+                raise ValueError("this map is a bare ACE head that records no encoder; pass --encoder FILE")
+            return load_recorded_encoder(recorded)
+        encoder, identity = load_encoder(override)
         if recorded is not None and identity.sha256 != recorded.sha256:
             raise ValueError(
-                f"encoder {identity.source} is not the one this map was trained with "
-                f"({recorded.source}); pass that encoder's file with --encoder"
+                f"--encoder {identity.source} (digest {identity.sha256[:12]}) is not the encoder this map was "
+                f"trained with ({recorded.source}, digest {recorded.sha256[:12]}); pass that encoder's file, or "
+                "leave out --encoder to use the one the map records"
             )
         return encoder
 

@@ -32,7 +32,8 @@ class MappingConfig:
 
     encoder: str = setting(
         DEFAULT_ENCODER,
-        "'scrpriors' (shipped weights), an encoder weights file such as ACE's, 'random[:SEED]' or 'dense-sift'",
+        "'scrpriors' (shipped weights; 'scrpriors-v1' the first ones), an encoder weights file such as ACE's, "
+        "'random[:SEED]' or 'dense-sift'",
     )
     prior: str = setting("none", "reconstruction prior (see `scrpriors map --help`)", choices=tuple(PRIORS))
     prior_weight: float | None = setting(

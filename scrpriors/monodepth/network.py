@@ -1,9 +1,10 @@
 """The depth network as a file and as a predictor, run on the image resized to INPUT_HEIGHT
-whatever resolution mapping uses. Two kinds: a depth decoder on the shipped encoder's features
-(frozen; the shipped one), or a network that sees the image itself (`ImageDepthNet`).
+whatever resolution mapping uses. Two kinds: a depth decoder on a shipped encoder's features
+(frozen), or a network that sees the image itself (`ImageDepthNet`).
 
 A depth network file holds the network's fp16 weights, its kind and width, and for a decoder
-the digest of the encoder it was trained on; a decoder is refused with any other encoder.
+the digest of the encoder it was trained on; a decoder runs on the shipped encoder (of any
+generation) with that digest, and is refused where none has it.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from torch import nn
 from scrpriors.atomic import write_atomically
 from scrpriors.geometry import Intrinsics
 from scrpriors.nets.depth_decoder import DepthDecoder, metric_depth_and_scale
-from scrpriors.nets.encoder import SHIPPED, for_inference, load_encoder
+from scrpriors.nets.encoder import SHIPPED, EncoderIdentity, for_inference, load_recorded_encoder
 from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.image_depth_net import ImageDepthNet
 from scrpriors.nets.image_input import crop_to_stride, normalise, resize_to_short_side, to_gray
@@ -150,18 +151,18 @@ def append_network_maps(depth: np.ndarray | None, network_hw2: np.ndarray | None
 
 def load_depth_network(source: str | Path, device: torch.device) -> DepthNetwork:
     """The depth network `source` ('scrpriors' for the shipped one, or a file); a decoder runs on
-    the shipped encoder, whichever encoder a map uses, and is refused when it was trained on other
-    encoder weights."""
+    the shipped encoder it was trained on (whichever encoder a map uses), and is refused when no
+    shipped encoder has the weights it records."""
     path = SHIPPED_DEPTH if str(source) == SHIPPED else Path(source)
     network, trained_on = _read_network(path)
     encoder = None
     if isinstance(network, DepthDecoder):
-        encoder, identity = load_encoder(SHIPPED)
-        if identity.sha256 != trained_on:
+        try:
+            encoder = load_recorded_encoder(EncoderIdentity(SHIPPED, str(trained_on)))
+        except ValueError as error:
             raise ValueError(
                 f"{path}: this depth network was trained on other encoder weights (digest {str(trained_on)[:12]}) "
-                f"than the shipped encoder ({identity.sha256[:12]}); train one for these weights with "
-                "`scrpriors train-depth-network`"
-            )
+                "than any shipped encoder; train one for these weights with `scrpriors train-depth-network`"
+            ) from error
     stat = path.stat()
     return DepthNetwork(network, encoder, device, [str(path), stat.st_size, stat.st_mtime_ns])

@@ -28,7 +28,7 @@ from scrpriors.data.loader import SEVEN_SCENES_LAYOUTS, detect_layout
 from scrpriors.monodepth.config import DepthTrainConfig
 from scrpriors.monodepth.network import KINDS, save_depth_network
 from scrpriors.nets.depth_decoder import depth_loss, metric_depth_and_scale
-from scrpriors.nets.encoder import SHIPPED, for_inference, load_encoder
+from scrpriors.nets.encoder import SHIPPED, EncoderIdentity, for_inference, load_encoder, load_recorded_encoder
 from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.image_input import normalise
 from scrpriors.output_paths import check_output_file
@@ -154,10 +154,12 @@ class _Run:
         self.seconds = 0.0
         self.history: list[dict] = []
         self.sessions: list[dict] = []
+        self.encoder_sha256: str | None = None
+        """The digest of the encoder a decoder trains on, kept by a resumed run whatever ships since."""
 
     def state(self, config: DepthTrainConfig) -> dict:
         return {"network": self.network.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "scaler": self.scaler.state_dict(), "step": self.step,
+                "scaler": self.scaler.state_dict(), "step": self.step, "encoder_sha256": self.encoder_sha256,
                 "seconds": self.seconds, "history": self.history, "sessions": self.sessions,
                 "data": {name: plain_setting(getattr(config, name)) for name in DATA_SETTINGS}, **torch_rng_state()}
 
@@ -174,6 +176,7 @@ class _Run:
             self.scaler.load_state_dict(state["scaler"])
         self.step, self.seconds = state["step"], state["seconds"]
         self.history, self.sessions = state["history"], state["sessions"]
+        self.encoder_sha256 = state.get("encoder_sha256")
         restore_torch_rng(state)
 
 
@@ -233,10 +236,15 @@ def train_depth_network(out: Path, config: DepthTrainConfig, device: torch.devic
     if checkpoint.is_file():
         run.restore(torch.load(checkpoint, map_location="cpu", weights_only=True), config, checkpoint)
         logger.info("resuming from step %d of %d (%s)", run.step, config.steps, checkpoint)
-    encoder, encoder_sha256 = None, None
+    encoder = None
     if config.network == "decoder":
-        encoder, identity = load_encoder(SHIPPED)
-        encoder, encoder_sha256 = for_inference(encoder, device), identity.sha256
+        if run.encoder_sha256 is None:
+            encoder, identity = load_encoder(SHIPPED)
+            run.encoder_sha256 = identity.sha256
+        else:
+            encoder = load_recorded_encoder(EncoderIdentity(SHIPPED, run.encoder_sha256))
+        encoder = for_inference(encoder, device)
+    encoder_sha256 = run.encoder_sha256
     seeds = list(range(config.first_seed, config.first_seed + config.rooms))
     held_out_seeds = list(range(seeds[-1] + 1 if seeds else config.first_seed,
                                 (seeds[-1] + 1 if seeds else config.first_seed) + config.validation_rooms))

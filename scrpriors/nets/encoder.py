@@ -22,7 +22,11 @@ logger = logging.getLogger(__name__)
 
 SHIPPED = "scrpriors"
 """Name of the encoder weights that ship in the package (scrpriors/weights/encoder.pt)."""
-SHIPPED_WEIGHTS = Path(__file__).resolve().parents[1] / "weights" / "encoder.pt"
+WEIGHTS = Path(__file__).resolve().parents[1] / "weights"
+SHIPPED_WEIGHTS = WEIGHTS / "encoder.pt"
+SHIPPED_GENERATIONS = {SHIPPED: SHIPPED_WEIGHTS, "scrpriors-v1": WEIGHTS / "encoder-v1.pt"}
+"""Every encoder the package has shipped, by name: the current one, and the earlier ones that
+maps and depth networks trained on them still need (found by the digest they record)."""
 
 
 class Encoder(nn.Module):
@@ -73,7 +77,8 @@ class EncoderIdentity:
     """What a map records about the encoder its head was trained on."""
 
     source: str
-    """'random:SEED' or the path the weights were read from."""
+    """A shipped name ('scrpriors', 'scrpriors-v1'), the path the weights were read from,
+    'random:SEED' or 'dense-sift'."""
     sha256: str
     """Digest of the weights (fp16), to refuse a map paired with the wrong encoder."""
 
@@ -105,12 +110,13 @@ def random_encoder(seed: int) -> Encoder:
 
 
 def load_encoder(source: str | Path) -> tuple[nn.Module, EncoderIdentity]:
-    """An encoder from a state-dict file, 'scrpriors' for the shipped weights, 'random[:SEED]'
-    for a seeded random init, or 'dense-sift' for the training-free dense RootSIFT features."""
+    """An encoder from a state-dict file, 'scrpriors' for the shipped weights ('scrpriors-v1'
+    for the first ones), 'random[:SEED]' for a seeded random init, or 'dense-sift' for the
+    training-free dense RootSIFT features."""
     source = str(source)
-    if source == SHIPPED:
-        encoder, identity = load_encoder(SHIPPED_WEIGHTS)
-        return encoder, EncoderIdentity(SHIPPED, identity.sha256)
+    if source in SHIPPED_GENERATIONS:
+        encoder, identity = load_encoder(SHIPPED_GENERATIONS[source])
+        return encoder, EncoderIdentity(source, identity.sha256)
     if source == "dense-sift":
         from scrpriors.nets.dense_sift import PATCH_SIZES, DenseSift
 
@@ -145,3 +151,28 @@ def load_encoder(source: str | Path) -> tuple[nn.Module, EncoderIdentity]:
         source = str(path)
     encoder.eval()
     return encoder, EncoderIdentity(source, weights_digest(encoder))
+
+
+def load_recorded_encoder(recorded: EncoderIdentity) -> nn.Module:
+    """The encoder that `recorded` (a map's or a depth network's record) names, with the digest
+    it records: for a shipped name whose weights have changed since, the shipped generation
+    with that digest."""
+    encoder, identity = load_encoder(recorded.source)
+    if identity.sha256 == recorded.sha256:
+        return encoder
+    if recorded.source in SHIPPED_GENERATIONS:
+        for name, path in SHIPPED_GENERATIONS.items():
+            if name == recorded.source or not path.is_file():
+                continue
+            encoder, generation = load_encoder(name)
+            if generation.sha256 == recorded.sha256:
+                logger.info("trained with the shipped encoder of that time: using %s", name)
+                return encoder
+        raise ValueError(
+            f"no shipped encoder ({', '.join(SHIPPED_GENERATIONS)}) has the recorded digest "
+            f"{recorded.sha256[:12]}; pass the encoder it was trained with by its file with --encoder"
+        )
+    raise ValueError(
+        f"encoder {recorded.source} (digest {identity.sha256[:12]}) is not the one recorded "
+        f"(digest {recorded.sha256[:12]}); pass the encoder it was trained with by its file with --encoder"
+    )

@@ -13,8 +13,8 @@ class PretrainConfig:
 
     init_encoder: str | None = setting(
         None,
-        "start the encoder from these weights ('scrpriors' for the shipped ones, or an encoder.pt) instead of "
-        "He initialisation; the heads start afresh",
+        "start the encoder from these weights ('scrpriors' for the shipped ones, 'scrpriors-v1' for the first, "
+        "or an encoder.pt) instead of He initialisation; the heads start afresh",
     )
     rooms: int = setting(64, "procedural training rooms, each with its own regression head", minimum=0)
     scenes: tuple[str, ...] = setting(

@@ -27,7 +27,9 @@ ACE0_PRIOR_WEIGHTS = {"diffusion": 200.0}
 class ReconstructConfig:
     """How `reconstruct` recovers poses, focal length and a map from unposed images."""
 
-    encoder: str = setting(SHIPPED, "'scrpriors' (shipped weights), an encoder weights file such as ACE's")
+    encoder: str = setting(
+        SHIPPED, "'scrpriors' (shipped weights; 'scrpriors-v1' the first ones), an encoder weights file such as ACE's"
+    )
     prior: str = setting(
         "none", "reconstruction prior applied in every round (see `scrpriors map --help`)", choices=tuple(PRIORS)
     )
