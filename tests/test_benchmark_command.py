@@ -243,6 +243,12 @@ def test_run_ids_change_with_the_contents_of_the_weights_they_read(tmp_path, mon
     weights.write_bytes(b"weights trained again")  # another size: the digest is cached by size and time
     after = ids(named)
     assert after[0] != before[0] and after[1] == before[1], "only the run that reads the file"
+    fitted = tmp_path / "prior.json"
+    fitted.write_text("{}")
+    laplace = f'priors = ["laplace-nll"]\n[method.ace]\ndepth_prior = "{fitted}"'
+    before = ids(laplace)
+    fitted.write_text('{"refitted": true}')
+    assert ids(laplace)[0] != before[0], "a depth prior fitted again in place"
     shipped = ids("")
     monkeypatch.setitem(SHIPPED_GENERATIONS, SHIPPED, weights)
     assert all(a != b for a, b in zip(ids(""), shipped, strict=True)), "both read the shipped encoder"
@@ -278,6 +284,9 @@ BAD_SPECS = {
     "missing depth network file": ('methods = ["ace"]\npriors = ["mono-laplace"]\n[prior.mono-laplace]\n'
                                    'depth_network = "{room}/depth.pt"\n' + SCENE,
                                    "[method.ace] depth_network: ", "depth.pt: depth network not found"),
+    "missing depth prior file": ('methods = ["ace"]\npriors = ["laplace-nll"]\n[prior.laplace-nll]\n'
+                                 'depth_prior = "{room}/prior.json"\n' + SCENE,
+                                 "[method.ace] depth_prior: ", "prior.json: depth prior file not found"),
     "unrecognised layout": ('methods = ["ace"]\n[[scenes]]\npath = "{room}/points.ply"\n',
                             "a file, but not a video file", "--layout ace: an ACE split"),
 }

@@ -24,6 +24,7 @@ from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
 from scrpriors.monodepth.network import SHIPPED_DEPTH, load_depth_network
 from scrpriors.nets.encoder import SHIPPED, SHIPPED_GENERATIONS, load_encoder
+from scrpriors.prior_models.depth_prior import load_depth_prior
 from scrpriors.prior_models.diffusion_model import SHIPPED as SHIPPED_PRIORS
 from scrpriors.prior_models.diffusion_model import load_diffusion_model
 from scrpriors.settings import config_with_preset
@@ -177,18 +178,20 @@ WEIGHT_SETTINGS = {
     "diffusion_prior": WeightsSetting(load_diffusion_model, SHIPPED_PRIORS),
     "depth_network": WeightsSetting(lambda value: load_depth_network(value, torch.device("cpu")),
                                     {SHIPPED: SHIPPED_DEPTH}),
+    "depth_prior": WeightsSetting(load_depth_prior, {}),
 }
-"""The settings that name a weights file."""
+"""The settings that name a weights file (or, for `depth_prior`, a fitted prior's)."""
 
 
 def _weights_read(config: MappingConfig | ReconstructConfig) -> list[tuple[str, str]]:
     """The (setting, value) pairs of the weights files a run with `config` reads: its encoder,
-    those its prior's settings name (`PRIORS`), and the depth network where the
+    those its prior's settings name (`PRIORS`) where set, and the depth network where the
     reconstruction's seed uses it."""
     read = {"encoder", *PRIORS[config.prior].settings}
     if isinstance(config, ReconstructConfig) and config.seed_without_depth == "network":
         read.add("depth_network")
-    return [(setting, getattr(config, setting)) for setting in WEIGHT_SETTINGS if setting in read]
+    values = [(setting, getattr(config, setting, None)) for setting in WEIGHT_SETTINGS if setting in read]
+    return [(setting, value) for setting, value in values if value is not None]
 
 
 @functools.cache
