@@ -9,7 +9,7 @@ import functools
 import hashlib
 import json
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,11 +22,10 @@ from scrpriors.localize.localizer import LocalizeConfig
 from scrpriors.localize.ransac import RansacConfig
 from scrpriors.mapping.config import PRESETS, MappingConfig
 from scrpriors.mapping.priors import PRIORS
-from scrpriors.monodepth.network import SHIPPED_DEPTH, load_depth_network
-from scrpriors.nets.encoder import SHIPPED, SHIPPED_GENERATIONS, load_encoder
+from scrpriors.monodepth.network import depth_network_file, load_depth_network
+from scrpriors.nets.encoder import encoder_file, load_encoder
 from scrpriors.prior_models.depth_prior import load_depth_prior
-from scrpriors.prior_models.diffusion_model import SHIPPED as SHIPPED_PRIORS
-from scrpriors.prior_models.diffusion_model import load_diffusion_model
+from scrpriors.prior_models.diffusion_model import diffusion_prior_file, load_diffusion_model
 from scrpriors.settings import config_with_preset
 from scrpriors.sfm.config import PRESETS as RECONSTRUCT_PRESETS
 from scrpriors.sfm.config import ReconstructConfig
@@ -163,22 +162,17 @@ def plan_runs(spec: SweepSpec, preset: str) -> list[Run]:
 @dataclass(frozen=True)
 class WeightsSetting:
     """A setting that names a weights file: what reads it (and refuses a wrong one), and the
-    files that its shipped names stand for."""
+    file a value names (a shipped name resolved as its loader resolves it)."""
 
     load: Callable[[str], object]
-    shipped: Mapping[str, Path]
-
-    def file(self, value: str) -> Path:
-        """The file the setting's `value` reads: a shipped name's, else the path it is."""
-        return self.shipped.get(value, Path(value))
+    file: Callable[[str], Path]
 
 
 WEIGHT_SETTINGS = {
-    "encoder": WeightsSetting(load_encoder, SHIPPED_GENERATIONS),
-    "diffusion_prior": WeightsSetting(load_diffusion_model, SHIPPED_PRIORS),
-    "depth_network": WeightsSetting(lambda value: load_depth_network(value, torch.device("cpu")),
-                                    {SHIPPED: SHIPPED_DEPTH}),
-    "depth_prior": WeightsSetting(load_depth_prior, {}),
+    "encoder": WeightsSetting(load_encoder, encoder_file),
+    "diffusion_prior": WeightsSetting(load_diffusion_model, diffusion_prior_file),
+    "depth_network": WeightsSetting(lambda value: load_depth_network(value, torch.device("cpu")), depth_network_file),
+    "depth_prior": WeightsSetting(load_depth_prior, Path),
 }
 """The settings that name a weights file (or, for `depth_prior`, a fitted prior's)."""
 

@@ -149,11 +149,16 @@ def append_network_maps(depth: np.ndarray | None, network_hw2: np.ndarray | None
     return np.concatenate([depth, maps], axis=2)
 
 
+def depth_network_file(source: str | Path) -> Path:
+    """The file `source` reads: the shipped network's for 'scrpriors', else the path it is."""
+    return SHIPPED_DEPTH if str(source) == SHIPPED else Path(source)
+
+
 def load_depth_network(source: str | Path, device: torch.device) -> DepthNetwork:
     """The depth network `source` ('scrpriors' for the shipped one, or a file); a decoder runs on
     the shipped encoder it was trained on (whichever encoder a map uses), and is refused when no
     shipped encoder has the weights it records."""
-    path = SHIPPED_DEPTH if str(source) == SHIPPED else Path(source)
+    path = depth_network_file(source)
     network, trained_on = _read_network(path)
     encoder = None
     if isinstance(network, DepthDecoder):

@@ -109,13 +109,18 @@ def random_encoder(seed: int) -> Encoder:
     return encoder
 
 
+def encoder_file(source: str | Path) -> Path:
+    """The weights file `source` reads: a shipped name's, else the path it is."""
+    return SHIPPED_GENERATIONS.get(str(source), Path(source))
+
+
 def load_encoder(source: str | Path) -> tuple[nn.Module, EncoderIdentity]:
     """An encoder from a state-dict file, 'scrpriors' for the shipped weights ('scrpriors-v1'
     for the first ones), 'random[:SEED]' for a seeded random init, or 'dense-sift' for the
     training-free dense RootSIFT features."""
     source = str(source)
     if source in SHIPPED_GENERATIONS:
-        encoder, identity = load_encoder(SHIPPED_GENERATIONS[source])
+        encoder, identity = load_encoder(encoder_file(source))
         return encoder, EncoderIdentity(source, identity.sha256)
     if source == "dense-sift":
         from scrpriors.nets.dense_sift import PATCH_SIZES, DenseSift

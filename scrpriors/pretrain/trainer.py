@@ -18,7 +18,7 @@ from torch import nn
 from scrpriors.atomic import write_atomically, write_text_atomically
 from scrpriors.data.loader import SEVEN_SCENES_LAYOUTS, detect_layout
 from scrpriors.data.synthetic.textures import PHOTOS
-from scrpriors.nets.encoder import SHIPPED_GENERATIONS, Encoder, load_encoder, random_encoder, weights_digest
+from scrpriors.nets.encoder import Encoder, encoder_file, load_encoder, random_encoder, weights_digest
 from scrpriors.nets.features_contract import OUTPUT_STRIDE
 from scrpriors.nets.head import Head
 from scrpriors.nets.image_input import normalise
@@ -322,7 +322,7 @@ def _initial_encoder(config: PretrainConfig) -> tuple[Encoder | None, dict | Non
     beside them, so that the chain of runs behind the final weights stays complete)."""
     if config.init_encoder is None:
         return None, None
-    path = SHIPPED_GENERATIONS.get(config.init_encoder, Path(config.init_encoder))
+    path = encoder_file(config.init_encoder)
     if not path.is_file():
         raise FileNotFoundError(
             f"--init-encoder {config.init_encoder}: no such file; pass scrpriors (the shipped weights) or an "

@@ -30,9 +30,14 @@ def save_diffusion_model(path: Path, model: PVCNN2, record: dict) -> Path:
     return write_atomically(Path(path), lambda target: torch.save(payload, target))
 
 
+def diffusion_prior_file(source: str | Path) -> Path:
+    """The file `source` reads: a shipped name's, else the path it is."""
+    return SHIPPED.get(str(source), Path(source))
+
+
 def load_diffusion_model(source: str | Path) -> DiffusionModel:
     """A prior by shipped name or file path, in eval mode with fp32 weights."""
-    path = SHIPPED.get(str(source), Path(source))
+    path = diffusion_prior_file(source)
     if not path.is_file():
         names = ", ".join(SHIPPED)
         raise FileNotFoundError(
