@@ -24,7 +24,9 @@ images (rows 'colmap-exhaustive', 'colmap-focal-exhaustive'). --colmap-threads 1
 matches on one thread, in the COLMAP rows and the 'colmap' variants' start alike: then every call
 starts from the same COLMAP model (docs/results.md, "Why pycolmap seeded varies"). A 'colmap'
 variant logs each view released from COLMAP's poses with how far the held pose and RANSAC's lie
-from the truth (`released_errors` in its row).
+from the truth (`released_errors` in its row); and the views its own map places with at
+least NEAR_MISS_INLIERS inliers beyond COLMAP's, registered or not, and how far each lies from the
+truth once COLMAP's held views are aligned (`own_views` in its row).
 Registration counts images with more than 1000 inliers (the paper's criterion;
 COLMAP: images in its largest model). Rows accumulate in OUT/results.json (re-running a
 (scene, frames, variant, preset, seed) replaces its row).
@@ -74,6 +76,8 @@ from scrpriors.sfm.reconstruct import reconstruct
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 OPTIONS = ("focal", "network", "far", "colmap")
 ALIASES = {"none-focal": "none+focal", "none-far": "none+far"}
+NEAR_MISS_INLIERS = 200
+"""Views a run's own map places with at least this many inliers are listed with their errors (`own_views`)."""
 COLMAP_POSES_FILE = "poses.txt"
 """A COLMAP row's poses in its run folder (the pose file's format; confidence 1 for an image in its model)."""
 
@@ -133,17 +137,26 @@ def _row(evaluation, minutes: float) -> dict:
     }
 
 
+def _aligned_to_truth(entries: list[PoseEntry], scene: Scene, left_out: set[str]):
+    """The similarity from a run's frame to the truth, fitted on its registered views but `left_out`
+    (the evaluation's robust alignment); None where fewer than 3 remain."""
+    aligned_on = [e for e in entries if e.registered(PAPER_MIN_CONFIDENCE) and e.name not in left_out]
+    if len(aligned_on) < 3:
+        return None
+    truth = {f.name: f.cam_to_world for f in scene.frames}
+    similarity, _ = align_registered([e.cam_to_world for e in aligned_on], [truth[e.name] for e in aligned_on], 0.1)
+    return similarity
+
+
 def released_errors(entries: list[PoseEntry], record: dict, scene: Scene) -> list[dict]:
     """Each pose released from COLMAP's (reconstruction.json's `released_held_poses`): how far from the
     truth the held pose and the pose that replaced it (RANSAC's) lie, once the run's other registered
-    views are aligned to the truth (the evaluation's robust similarity)."""
+    views are aligned to the truth."""
     released = record["released_held_poses"]
-    names = {r["name"] for r in released}
-    aligned_on = [e for e in entries if e.registered(PAPER_MIN_CONFIDENCE) and e.name not in names]
-    if not released or len(aligned_on) < 3:
+    similarity = _aligned_to_truth(entries, scene, {r["name"] for r in released})
+    if not released or similarity is None:
         return []
     truth = {f.name: f.cam_to_world for f in scene.frames}
-    similarity, _ = align_registered([e.cam_to_world for e in aligned_on], [truth[e.name] for e in aligned_on], 0.1)
     replaced = {e.name: e.cam_to_world for e in entries}
     rows = []
     for r in released:
@@ -152,6 +165,24 @@ def released_errors(entries: list[PoseEntry], record: dict, scene: Scene) -> lis
         rows.append({"name": r["name"], "held_inliers": r["held_inliers"], "ransac_inliers": r["ransac_inliers"],
                      "held_cm": 100 * held_m, "held_deg": held_deg, "ransac_cm": 100 * ransac_m,
                      "ransac_deg": ransac_deg})
+    return rows
+
+
+def own_view_errors(entries: list[PoseEntry], scene: Scene) -> list[dict]:
+    """The views an `--init colmap` run's own map places with at least NEAR_MISS_INLIERS inliers (the views
+    not held from COLMAP's poses), registered or not: each one's inliers and how far from the truth it lies
+    once the held views are aligned to the truth. What `--init colmap` adds to COLMAP, or nearly adds."""
+    held = [e for e in entries if e.held]
+    own = [e for e in entries if not e.held and e.confidence >= NEAR_MISS_INLIERS]
+    similarity = _aligned_to_truth(held, scene, set())
+    if similarity is None:
+        return []
+    truth = {f.name: f.cam_to_world for f in scene.frames}
+    rows = []
+    for e in sorted(own, key=lambda e: -e.confidence):
+        deg, m = pose_errors(similarity.apply_pose(e.cam_to_world), truth[e.name])
+        rows.append({"name": e.name, "inliers": e.confidence, "registered": e.registered(PAPER_MIN_CONFIDENCE),
+                     "cm": 100 * m, "deg": deg})
     return rows
 
 
@@ -176,6 +207,10 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
     evaluation = evaluate_poses(entries, scene, PAPER_MIN_CONFIDENCE)
     record = json.loads((out / RECORD_FILE).read_text())
     released = released_errors(entries, record, scene)
+    own = own_view_errors(entries, scene)
+    for v in own:
+        logging.info("%s placed by the map at %d inliers (%s): %.1f cm / %.1f deg off the truth", v["name"],
+                     v["inliers"], "registered" if v["registered"] else "not registered", v["cm"], v["deg"])
     for r in released:
         logging.info("%s released from COLMAP: held %.1f cm / %.1f deg off the truth at %d inliers; RANSAC's pose "
                      "%.1f cm / %.1f deg off at %d", r["name"], r["held_cm"], r["held_deg"], r["held_inliers"],
@@ -184,7 +219,7 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
                                         "seed_depth": "colmap" if init == "colmap" else seeding,
                                         "held_from_colmap": sum(e.held for e in entries),
                                         "released_from_colmap": record["released_from_colmap"],
-                                        "released_errors": released}
+                                        "released_errors": released, "own_views": own}
 
 
 def run_colmap(scene: Scene, out: Path, refine_focal: bool, matching: str, seed: int, threads: int) -> dict:

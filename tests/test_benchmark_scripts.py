@@ -8,6 +8,7 @@ import importlib.util
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -157,6 +158,28 @@ def test_the_reconstruction_benchmark_scores_a_released_held_pose_and_its_replac
     assert (row["name"], row["held_inliers"], row["ransac_inliers"]) == (entries[4].name, 300, 1500)
     assert row["held_cm"] == pytest.approx(50, abs=0.1) and row["ransac_cm"] == pytest.approx(0, abs=0.1)
     assert reconstruction.released_errors(entries, {"released_held_poses": []}, scene) == []
+
+
+def test_the_reconstruction_benchmark_scores_the_views_a_colmap_started_map_places_itself(tmp_path):
+    """Seven views held from COLMAP, in another scale: of the three the map placed, the one 30 cm off at
+    1500 inliers and the right one at 700 are listed against the truth, most inliers first; the one at 150
+    is below the listing's threshold."""
+    reconstruction = _script("reconstruction")
+    config = SynthConfig(width=80, height=60, mapping_frames=10, query_frames=0, points=100, layout="rectangle")
+    scene = load_scene(synthesize_scene(1, tmp_path / "room", config).mapping)
+    entries = []
+    for i, frame in enumerate(scene.frames):
+        cam_to_world = frame.cam_to_world.copy()
+        cam_to_world[:3, 3] *= 2.0
+        if i == 7:
+            cam_to_world[1, 3] += 2.0 * 0.3
+        inliers = {7: 1500, 8: 700, 9: 150}.get(i, 50)
+        entries.append(PoseEntry(frame.name, cam_to_world, 525.0, inliers, held=i < 7))
+    far, near = reconstruction.own_view_errors(entries, scene)
+    assert (far["name"], far["inliers"], far["registered"]) == (scene.frames[7].name, 1500, True)
+    assert (near["name"], near["inliers"], near["registered"]) == (scene.frames[8].name, 700, False)
+    assert far["cm"] == pytest.approx(30, abs=0.1) and near["cm"] == pytest.approx(0, abs=0.1)
+    assert reconstruction.own_view_errors([replace(e, held=False) for e in entries], scene) == []
 
 
 @pytest.mark.slow  # renders 100 views at 640x480, then COLMAP on them
