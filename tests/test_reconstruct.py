@@ -391,6 +391,29 @@ def test_init_colmap_keeps_colmaps_poses_and_focal(room, tmp_path, monkeypatch):
     assert evaluate_poses(entries, scene).registered >= 6
 
 
+def test_no_round_is_mapped_when_colmap_registers_every_image(room, tmp_path, monkeypatch):
+    """A round maps the registered images to add the others: with none left out, ACE0's stopping
+    rule holds at COLMAP's start, and the final refit follows it (issue 29: 200 images, 6 minutes)."""
+    from scrpriors.sfm.colmap_start import ColmapStart
+
+    scene = load_scene(room, frames="range:0:12")
+    truth_n44 = np.stack([f.cam_to_world for f in scene.frames])
+    colmap = ColmapStart(np.linalg.inv(truth_n44), np.ones(12, bool), scene.frames[0].intrinsics.fx)
+    monkeypatch.setattr(reconstruct_module, "colmap_start", lambda *args: colmap)
+    trained = []
+    _watch_training(monkeypatch, lambda key, head, plan, done: done or trained.append(key))
+    out = tmp_path / "out"
+    args = ["reconstruct", str(room), str(out), "--frames", "range:0:12", "--init", "colmap", "--no-release-held",
+            *TINY_OPTIONS]
+    assert main(args) == 0
+    assert trained == ["final refit"]
+    record = json.loads((out / "reconstruction.json").read_text())
+    assert [r["iterations"] for r in record["rounds"]] == [0, 20], "COLMAP's start, then the final refit"
+    assert record["registered"] == 12
+    written_n44 = np.stack([e.cam_to_world for e in read_poses_file(out / "poses_final.txt")])
+    np.testing.assert_allclose(written_n44, truth_n44, atol=1e-5)
+
+
 def test_init_colmap_from_uncalibrated_photos_ends_within_3_percent_of_the_true_focal(tmp_path):
     """Photos without a calibration start at 0.7 x the diagonal (6.7 % off here); COLMAP's bundle
     adjustment moves it to the truth (-0.0 % on these renders in three runs; +1.8 to +3.2 % with

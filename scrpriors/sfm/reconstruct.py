@@ -40,7 +40,7 @@ from scrpriors.sfm.inputs import ReconstructionInput
 from scrpriors.sfm.outputs import write_outputs
 from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, is_registered
 from scrpriors.sfm.registration import HeldCheck, Registration, register_images, with_focal_factor
-from scrpriors.sfm.rounds import RoundRecord, rounds_over
+from scrpriors.sfm.rounds import RoundRecord, nearly_all, rounds_over
 from scrpriors.sfm.schedule import OneCycle, WarmupCooldown
 from scrpriors.sfm.seeding import ROUND_TAU, choose_seed, search_focal
 from scrpriors.sfm.training import TrainingPlan, train_head
@@ -258,8 +258,13 @@ def _colmap_state(run: _Reconstruction, folder: Path, depth_network: DepthNetwor
     # No map has scored them yet: the held images are the first round's by being held.
     inliers = np.zeros(len(run.inputs), np.int64)
     head = _fresh_head(colmap.world_to_cam_n44, [int(i) for i in np.flatnonzero(registered)], config.seed * 1000)
+    # A round maps the held images to add others; ACE0's rule stops where none is left to add.
+    finished = nearly_all(int(registered.sum()), len(run.inputs))
+    if finished:
+        logger.info("COLMAP registered %d of %d images: no mapping round can add one, on to the final refit",
+                    registered.sum(), len(run.inputs))
     return _State(0, head.state_dict(), colmap.world_to_cam_n44, inliers, colmap.focal_px / run.focal_px(1.0),
-                  [record], seconds, False, registered.copy())
+                  [record], seconds, finished, registered.copy())
 
 
 def _mapping_round(run: _Reconstruction, state: _State) -> _State:

@@ -9,11 +9,16 @@ MIN_GAIN_PERCENT = 1
 """ACE0's stopping rule: all but 1 % registered, or less than 1 % gained over the best round."""
 
 
+def nearly_all(registered: int, images: int) -> bool:
+    """All but 1 % registered: no round is left to add an image."""
+    return 100 * registered >= STOP_PERCENT * images
+
+
 def rounds_over(registered: int, best_registered: int, images: int, number: int, max_rounds: int) -> bool:
     """ACE0's stopping rule after round `number`, in whole images and percent so that float
     rounding cannot decide it (9 - 8 of 100 images is a gain of 1 %, yet 0.09 - 0.08 < 0.01)."""
     return (
-        100 * registered >= STOP_PERCENT * images
+        nearly_all(registered, images)
         or 100 * (registered - best_registered) < MIN_GAIN_PERCENT * images
         or number >= max_rounds
         or registered == 0
