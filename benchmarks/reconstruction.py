@@ -13,8 +13,9 @@ Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor d
 optionally followed by options joined with '+': 'focal' (the focal length refined from
 0.7 x the diagonal instead of the calibrated one), 'network' (the seed pulled to the depth
 network's depth instead of the Laplace prior's location, a plane), 'far' (to ACE's 10 m
-initialisation) and 'colmap' (`--init colmap`: COLMAP's registration in place of the seed),
-e.g. 'mono-laplace+focal' or 'none+network+focal'. 'none-focal' and 'none-far', the names
+initialisation) 'colmap' (`--init colmap`: COLMAP's registration in place of the seed) and 'mapN'
+(the rounds map every image above N inliers, `--registration-confidence N`, instead of 500),
+e.g. 'mono-laplace+focal' or 'none+network+focal+map300'. 'none-focal' and 'none-far', the names
 of earlier rows, are 'none+focal' and 'none+far'. --colmap adds pycolmap (SIFT,
 sequential matching, incremental mapping, focal fixed at the calibrated one) on the same
 images; --colmap-focal adds pycolmap with the focal length refined by its bundle adjustment
@@ -75,6 +76,8 @@ from scrpriors.sfm.reconstruct import reconstruct
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "7scenes-redkitchen"
 OPTIONS = ("focal", "network", "far", "colmap")
+MAP_THRESHOLD_OPTION = "map"
+"""'mapN': the rounds' --registration-confidence N."""
 ALIASES = {"none-focal": "none+focal", "none-far": "none+far"}
 NEAR_MISS_INLIERS = 200
 """Views a run's own map places with at least this many inliers are listed with their errors (`own_views`)."""
@@ -85,11 +88,19 @@ COLMAP_POSES_FILE = "poses.txt"
 def parse_variant(variant: str) -> tuple[str, set[str]]:
     """'PRIOR[+OPTION...]' -> (prior, options); raises on an unknown prior or option."""
     prior, *options = ALIASES.get(variant, variant).split("+")
-    if prior not in PRIORS or not set(options) <= set(OPTIONS):
+    known = set(OPTIONS) | {o for o in options if _rounds_threshold(o) is not None}
+    if prior not in PRIORS or not set(options) <= known:
         raise argparse.ArgumentTypeError(
-            f"{variant!r}: expected PRIOR[+OPTION...], PRIOR one of {', '.join(PRIORS)}, OPTION of {', '.join(OPTIONS)}"
+            f"{variant!r}: expected PRIOR[+OPTION...], PRIOR one of {', '.join(PRIORS)}, OPTION of "
+            f"{', '.join(OPTIONS)} or mapN (N inliers)"
         )
     return prior, set(options)
+
+
+def _rounds_threshold(option: str) -> int | None:
+    """N of a 'mapN' option, else None."""
+    digits = option.removeprefix(MAP_THRESHOLD_OPTION)
+    return int(digits) if option.startswith(MAP_THRESHOLD_OPTION) and digits.isdigit() else None
 
 
 def _variant(text: str) -> str:
@@ -191,8 +202,10 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
     prior, options = parse_variant(variant)
     seeding = "far" if "far" in options else "network" if "network" in options else "laplace"
     init = "colmap" if "colmap" in options else "seed"
+    thresholds = [t for t in map(_rounds_threshold, options) if t is not None]
+    threshold = {"registration_confidence": thresholds[0]} if thresholds else {}
     config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding, init=init,
-                                colmap_threads=colmap_threads)
+                                colmap_threads=colmap_threads, **threshold)
     source = replace(scene, calibrated=False) if "focal" in options else scene
     inputs = prepare_input(source, use_scene_depth=PRIORS[prior].needs_depth)
     # A fresh run unless asked: a work folder left by an interrupted run would be resumed.

@@ -195,8 +195,10 @@ def test_reconstruction_variants_name_a_prior_and_options_and_refuse_others():
     reconstruction = _script("reconstruction")
     assert reconstruction.parse_variant("none-focal") == ("none", {"focal"})
     assert reconstruction.parse_variant("mono-laplace+focal+colmap") == ("mono-laplace", {"focal", "colmap"})
-    with pytest.raises(argparse.ArgumentTypeError, match="'none\\+fast'"):
-        reconstruction.parse_variant("none+fast")
+    assert reconstruction.parse_variant("none+colmap+map300") == ("none", {"colmap", "map300"})
+    for bad in ("none+fast", "none+map", "none+map-3"):
+        with pytest.raises(argparse.ArgumentTypeError, match=f"'{bad}'".replace("+", "\\+")):
+            reconstruction.parse_variant(bad)
     with pytest.raises(argparse.ArgumentTypeError, match="'bogus'"):
         reconstruction.parse_variant("bogus")
 
