@@ -13,7 +13,7 @@ Variants: a prior name (RGB priors use the images alone, RGB-D ones the sensor d
 optionally followed by options joined with '+': 'focal' (the focal length refined from
 0.7 x the diagonal instead of the calibrated one), 'network' (the seed pulled to the depth
 network's depth instead of the Laplace prior's location, a plane), 'far' (to ACE's 10 m
-initialisation) 'colmap' (`--init colmap`: COLMAP's registration in place of the seed) and 'mapN'
+initialisation), 'colmap' (`--init colmap`: COLMAP's registration in place of the seed) and 'mapN'
 (the rounds map every image above N inliers, `--registration-confidence N`, instead of 500),
 e.g. 'mono-laplace+focal' or 'none+network+focal+map300'. 'none-focal' and 'none-far', the names
 of earlier rows, are 'none+focal' and 'none+far'. --colmap adds pycolmap (SIFT,
@@ -88,11 +88,11 @@ COLMAP_POSES_FILE = "poses.txt"
 def parse_variant(variant: str) -> tuple[str, set[str]]:
     """'PRIOR[+OPTION...]' -> (prior, options); raises on an unknown prior or option."""
     prior, *options = ALIASES.get(variant, variant).split("+")
-    known = set(OPTIONS) | {o for o in options if _rounds_threshold(o) is not None}
-    if prior not in PRIORS or not set(options) <= known:
+    thresholds = [o for o in options if _rounds_threshold(o) is not None]
+    if prior not in PRIORS or not set(options) <= set(OPTIONS) | set(thresholds) or len(thresholds) > 1:
         raise argparse.ArgumentTypeError(
             f"{variant!r}: expected PRIOR[+OPTION...], PRIOR one of {', '.join(PRIORS)}, OPTION of "
-            f"{', '.join(OPTIONS)} or mapN (N inliers)"
+            f"{', '.join(OPTIONS)} or one mapN (N inliers)"
         )
     return prior, set(options)
 

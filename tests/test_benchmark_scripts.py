@@ -196,7 +196,7 @@ def test_reconstruction_variants_name_a_prior_and_options_and_refuse_others():
     assert reconstruction.parse_variant("none-focal") == ("none", {"focal"})
     assert reconstruction.parse_variant("mono-laplace+focal+colmap") == ("mono-laplace", {"focal", "colmap"})
     assert reconstruction.parse_variant("none+colmap+map300") == ("none", {"colmap", "map300"})
-    for bad in ("none+fast", "none+map", "none+map-3"):
+    for bad in ("none+fast", "none+map", "none+map-3", "none+map200+map300"):
         with pytest.raises(argparse.ArgumentTypeError, match=f"'{bad}'".replace("+", "\\+")):
             reconstruction.parse_variant(bad)
     with pytest.raises(argparse.ArgumentTypeError, match="'bogus'"):
