@@ -202,10 +202,10 @@ def run_variant(scene: Scene, variant: str, preset: str, seed: int, out: Path, r
     prior, options = parse_variant(variant)
     seeding = "far" if "far" in options else "network" if "network" in options else "laplace"
     init = "colmap" if "colmap" in options else "seed"
-    thresholds = [t for t in map(_rounds_threshold, options) if t is not None]
-    threshold = {"registration_confidence": thresholds[0]} if thresholds else {}
+    threshold = next((t for t in map(_rounds_threshold, options) if t is not None), None)  # one at most
+    rounds = {} if threshold is None else {"registration_confidence": threshold}
     config = config_from_preset(preset, prior=prior, seed=seed, seed_without_depth=seeding, init=init,
-                                colmap_threads=colmap_threads, **threshold)
+                                colmap_threads=colmap_threads, **rounds)
     source = replace(scene, calibrated=False) if "focal" in options else scene
     inputs = prepare_input(source, use_scene_depth=PRIORS[prior].needs_depth)
     # A fresh run unless asked: a work folder left by an interrupted run would be resumed.
