@@ -263,8 +263,8 @@ def test_the_seed_and_threads_options_reach_colmaps_start(room, tmp_path, monkey
 
 
 def _exact_predictions(frames):
-    """A stand-in for predict_coordinates: every 8th pixel's true scene coordinate (rendered depth,
-    true pose), found by the image it is given."""
+    """A stand-in for EncodedImages.coordinates: every 8th pixel's true scene coordinate (rendered
+    depth, true pose), found by the image it is given."""
     by_image = {}
     for frame in frames:
         k = frame.intrinsics
@@ -274,8 +274,8 @@ def _exact_predictions(frames):
         u, v, z = u[z > 0], v[z > 0], z[z > 0]
         cam_n4 = np.stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z, np.ones_like(z)], 1)
         coords_n3 = (cam_n4 @ frame.cam_to_world.T)[:, :3]
-        by_image[frame.load_rgb().tobytes()] = (np.stack([u, v], 1).astype(float), coords_n3, k)
-    return lambda encoder, head, rgb, *args: by_image[rgb.tobytes()]
+        by_image[frame.image_path] = (np.stack([u, v], 1).astype(float), coords_n3, k)
+    return lambda encoded, head, frame, focal_factor: by_image[frame.image_path]
 
 
 def _misplaced(world_to_cam: np.ndarray) -> np.ndarray:
@@ -296,13 +296,14 @@ def test_a_held_pose_the_map_contradicts_is_released_unless_the_map_contradicts_
     from scrpriors.sfm import registration
 
     frames = list(load_scene(room, frames="range:0:12").frames)
-    monkeypatch.setattr(registration, "predict_coordinates", _exact_predictions(frames))
+    monkeypatch.setattr(registration.EncodedImages, "coordinates", _exact_predictions(frames))
     truth_n44 = np.linalg.inv(np.stack([f.cam_to_world for f in frames]))
 
     def register(held_n44, min_inliers=100):
         check = registration.HeldCheck(10.0, 0.2, min_inliers)
-        return registration.register_images(None, torch.nn.Identity(), frames, 1.0, RansacConfig(seed=1),
-                                            torch.device("cpu"), points_within_px=5.0,
+        encoded = registration.EncodedImages(None, torch.device("cpu"))
+        return registration.register_images(encoded, torch.nn.Identity(), frames, 1.0, RansacConfig(seed=1),
+                                            points_within_px=5.0,
                                             held_world_to_cam=dict(enumerate(held_n44)), check=check)
 
     held_n44 = truth_n44.copy()
@@ -329,7 +330,7 @@ def test_init_colmap_writes_a_released_pose_as_registered_by_ransac(room, tmp_pa
     from scrpriors.sfm.colmap_start import ColmapStart
 
     scene = load_scene(room, frames="range:0:12")
-    monkeypatch.setattr(registration, "predict_coordinates", _exact_predictions(scene.frames))
+    monkeypatch.setattr(registration.EncodedImages, "coordinates", _exact_predictions(scene.frames))
     world_to_cam_n44 = np.linalg.inv(np.stack([f.cam_to_world for f in scene.frames]))
     world_to_cam_n44[5] = _misplaced(world_to_cam_n44[5])
     colmap = ColmapStart(world_to_cam_n44, np.ones(12, bool), scene.frames[0].intrinsics.fx)
@@ -517,3 +518,47 @@ def test_the_seed_is_the_candidate_that_registers_most(room, monkeypatch):
     assert len({candidate.image for candidate in scored}) == 3
     assert len(set(rates)) > 1, f"the candidates must differ for the choice to matter: {rates}"
     assert chosen.image == scored[rates.index(max(rates))].image and chosen.rate == max(rates)
+
+
+def test_each_image_is_encoded_once_and_a_seed_batch_is_at_most_its_rows(room, tmp_path, monkeypatch):
+    """The seed's scoring, every round and the final registration read the same features of an
+    image: the encoder runs once per image. A seed image has augmented passes x 1024 rows; a
+    batch larger than that only draws them again."""
+    from scrpriors.sfm import registration
+
+    encoded = []
+    features = registration.image_features
+
+    def counted(encoder, rgb, intrinsics, device):
+        encoded.append(rgb.tobytes())
+        return features(encoder, rgb, intrinsics, device)
+
+    monkeypatch.setattr(registration, "image_features", counted)
+    batches = {}
+    _watch_training(monkeypatch, lambda key, head, plan, trained: batches.setdefault(key, plan.batch_size))
+    args = ["reconstruct", str(room), str(tmp_path / "out"), "--frames", "range:0:8", "--focal-search", "1",
+            "--registration-confidence", "0", "--max-rounds", "1", *TINY_OPTIONS, "--batch-size", "2048"]
+    assert main(args) == 0
+    assert len(encoded) == len(set(encoded)) == 8, "seed scoring, round 1 and the final registration"
+    assert batches == {"seed": 1024, "round 1": 2048, "final refit": 2048}
+
+
+def test_features_beyond_the_memory_budget_are_encoded_again(room):
+    """With no memory for them, each registration runs the encoder again, to the same coordinates."""
+    import torch
+
+    from scrpriors.nets.encoder import for_inference, load_encoder
+    from scrpriors.nets.head import Head
+    from scrpriors.sfm.registration import EncodedImages
+
+    encoder = for_inference(load_encoder("random:0")[0], torch.device("cpu"))
+    head = Head(torch.zeros(3)).eval()
+    frame = load_scene(room, frames="range:0:1").frames[0]
+    kept, unkept = EncodedImages(encoder, torch.device("cpu")), EncodedImages(encoder, torch.device("cpu"), 0)
+    first = kept.coordinates(head, frame, 1.0)
+    for encoded in (kept, unkept):
+        pixels_n2, coords_n3, intrinsics = encoded.coordinates(head, frame, 1.5)
+        np.testing.assert_array_equal(pixels_n2, first[0])
+        np.testing.assert_array_equal(coords_n3, first[1])
+        assert intrinsics.fx == pytest.approx(1.5 * first[2].fx) and intrinsics.width == first[2].width
+    assert len(kept._kept) == 1 and not unkept._kept

@@ -39,7 +39,7 @@ from scrpriors.sfm.features import MEASURED, FeatureCache, build_feature_cache
 from scrpriors.sfm.inputs import ReconstructionInput
 from scrpriors.sfm.outputs import write_outputs
 from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE, is_registered
-from scrpriors.sfm.registration import HeldCheck, Registration, register_images, with_focal_factor
+from scrpriors.sfm.registration import EncodedImages, HeldCheck, Registration, register_images, with_focal_factor
 from scrpriors.sfm.rounds import RoundRecord, nearly_all, rounds_over
 from scrpriors.sfm.schedule import OneCycle, WarmupCooldown
 from scrpriors.sfm.seeding import ROUND_TAU, choose_seed, search_focal
@@ -154,7 +154,8 @@ class _Reconstruction:
     def __init__(self, inputs: ReconstructionInput, config: ReconstructConfig, prior: Prior | None,
                  structure: str, encoder, device: torch.device, cache: FeatureCache) -> None:
         self.inputs, self.config, self.prior, self.structure = inputs, config, prior, structure
-        self.encoder, self.device, self.cache = encoder, device, cache
+        self.device, self.cache = device, cache
+        self.encoded = EncodedImages(encoder, device)
         self.refine_focal = (not inputs.focal_known) if config.refine_focal is None else config.refine_focal
         iterations = config.registration_iterations
         first = min(iterations, RansacConfig().min_iterations)  # --registration-iterations may be below it
@@ -163,8 +164,8 @@ class _Reconstruction:
     def register_all(self, head: Head, focal_factor: float, desc: str,
                      held: dict[int, np.ndarray] | None = None) -> Registration:
         """Every image's pose against `head`; those in `held` keep theirs, scored against it."""
-        return register_images(self.encoder, head, list(self.inputs.frames), focal_factor, self.ransac,
-                               self.device, desc, held_world_to_cam=held)
+        return register_images(self.encoded, head, list(self.inputs.frames), focal_factor, self.ransac, desc,
+                               held_world_to_cam=held)
 
     def register_final(self, head: Head, focal_factor: float, held: dict[int, np.ndarray]) -> Registration:
         """The outputs' registration: with each image's points, the held poses checked (--release-held)."""
@@ -172,8 +173,8 @@ class _Reconstruction:
         check = None
         if config.release_held and held:
             check = HeldCheck(config.release_held_deg, config.release_held_m, config.release_held_inliers)
-        return register_images(self.encoder, head, list(self.inputs.frames), focal_factor, self.ransac,
-                               self.device, "final register", config.point_cloud_error_px, held, check)
+        return register_images(self.encoded, head, list(self.inputs.frames), focal_factor, self.ransac,
+                               "final register", config.point_cloud_error_px, held, check)
 
     def _depth(self, images: list[int]) -> torch.Tensor | None:
         if self.cache.depth_n2 is None or not self.inputs.has_depth:
@@ -221,9 +222,9 @@ class _Reconstruction:
 
 def _seed_state(run: _Reconstruction, start: float) -> _State:
     config = run.config
-    seed = choose_seed(run.inputs, run.cache, run.encoder, config, run.ransac, run.device)
+    seed = choose_seed(run.inputs, run.cache, run.encoded, config, run.ransac, run.device)
     if run.refine_focal and config.focal_search:
-        seed = search_focal(seed, run.inputs, run.cache, run.encoder, config, run.ransac, run.device)
+        seed = search_focal(seed, run.inputs, run.cache, run.encoded, config, run.ransac, run.device)
     logger.info("seed image %s registers %.1f %% of the scoring images at focal %.1f px",
                 run.inputs.frames[seed.image].name, 100 * seed.rate, run.focal_px(seed.focal_factor))
     if len(seed.scoring_images) == len(run.inputs):

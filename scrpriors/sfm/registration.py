@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -15,8 +16,9 @@ from torch import nn
 
 from scrpriors.data.scene import Frame
 from scrpriors.geometry import Intrinsics, invert_pose, pose_errors
-from scrpriors.localize.localizer import predict_coordinates
+from scrpriors.localize.localizer import head_coordinates
 from scrpriors.localize.ransac import RansacConfig, estimate_pose, reprojects_within
+from scrpriors.nets.image_input import image_features
 from scrpriors.progress import track
 from scrpriors.sfm.poses_file import PAPER_MIN_CONFIDENCE
 
@@ -100,11 +102,54 @@ def with_focal_factor(intrinsics: Intrinsics, factor: float) -> Intrinsics:
     return replace(intrinsics, fx=intrinsics.fx * factor, fy=intrinsics.fy * factor)
 
 
+FEATURE_MEMORY_BYTES = 4 * 2**30
+"""Memory kept for the images' encoder features between registrations; beyond it, the rest are
+recomputed each time (200 images at 640x480 take 1 GiB in bf16)."""
+
+
+class EncodedImages:
+    """Each image's encoder features at ACE's test scale, computed once for a reconstruction.
+
+    The encoder is frozen, so the seed candidates' scoring, every round's registration and the
+    final one read the same features of an image; only the head and the focal length change.
+    Keeping them saves the encoder's pass, about 60 % of an image's registration on a CPU
+    (docs/results.md, "Where `reconstruct`'s time goes")."""
+
+    def __init__(self, encoder: nn.Module, device: torch.device, memory_bytes: int = FEATURE_MEMORY_BYTES) -> None:
+        self.encoder, self.device = encoder, device
+        self.memory_bytes = memory_bytes
+        self._kept: dict[Path, tuple[torch.Tensor, np.ndarray, Intrinsics]] = {}
+        self._used = 0
+
+    def _features(self, frame: Frame) -> tuple[torch.Tensor, np.ndarray, Intrinsics]:
+        """(1, C, h, w) features, their (h * w, 2) pixels, and the resized image's intrinsics at
+        the frame's own focal length."""
+        kept = self._kept.get(frame.image_path)
+        if kept is not None:
+            return kept
+        features, pixels_n2, resized = image_features(self.encoder, frame.load_rgb(), frame.intrinsics, self.device)
+        size = features.numel() * features.element_size()
+        if self._used + size <= self.memory_bytes:
+            # Kept in host memory, where a GPU's is short; the copy back costs a millisecond.
+            self._kept[frame.image_path] = (features.cpu(), pixels_n2, resized)
+            self._used += size
+        return features, pixels_n2, resized
+
+    def coordinates(self, head: nn.Module, frame: Frame, focal_factor: float) -> tuple[np.ndarray, np.ndarray,
+                                                                                        Intrinsics]:
+        """(N, 2) pixels of the resized image, their (N, 3) world coordinates against `head`, and
+        the resized image's intrinsics with the focal length scaled by `focal_factor`."""
+        features, pixels_n2, resized = self._features(frame)
+        coords_n3 = head_coordinates(head, features.to(self.device))
+        return pixels_n2, coords_n3, with_focal_factor(resized, focal_factor)
+
+
 @dataclass(frozen=True)
 class _Predictions:
     """One image's scene coordinates against the head, and what its poses are scored by."""
 
-    rgb_hw3: np.ndarray
+    rgb_hw3: np.ndarray | None
+    """The image, where its points' colours are wanted."""
     pixels_n2: np.ndarray
     """(N, 2) pixels of the predictions in the resized image."""
     coords_n3: np.ndarray
@@ -129,12 +174,11 @@ class _Predictions:
 
 
 def register_images(
-    encoder: nn.Module,
+    encoded: EncodedImages,
     head: nn.Module,
     frames: list[Frame],
     focal_factor: float,
     ransac: RansacConfig,
-    device: torch.device,
     desc: str = "register",
     points_within_px: float | None = None,
     held_world_to_cam: dict[int, np.ndarray] | None = None,
@@ -151,8 +195,8 @@ def register_images(
     head.eval()
     for position, frame in enumerate(track(frames, desc=desc, unit="img")):
         intrinsics = with_focal_factor(frame.intrinsics, focal_factor)
-        rgb = frame.load_rgb()
-        predictions = _Predictions(rgb, *predict_coordinates(encoder, head, rgb, intrinsics, device), intrinsics)
+        rgb = frame.load_rgb() if points_within_px is not None else None
+        predictions = _Predictions(rgb, *encoded.coordinates(head, frame, focal_factor), intrinsics)
         held = held_world_to_cam.get(position)
         if held is None:
             world_to_cam, count = predictions.ransac_pose(ransac)

@@ -15,14 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
 from scrpriors.mapping.priors import DSACRGBDPrior
 from scrpriors.nets.head import Head
 from scrpriors.sfm.config import ReconstructConfig
 from scrpriors.sfm.features import NETWORK_DEPTH, SEED, FeatureCache
 from scrpriors.sfm.inputs import ReconstructionInput
-from scrpriors.sfm.registration import Registration, register_images, with_focal_factor
+from scrpriors.sfm.registration import EncodedImages, Registration, register_images, with_focal_factor
 from scrpriors.sfm.schedule import WarmupCooldown
 from scrpriors.sfm.training import TrainingPlan, train_head
 
@@ -90,7 +89,9 @@ def map_seed(image: int, inputs: ReconstructionInput, cache: FeatureCache, confi
         refine_poses=False,
         refine_focal=False,
         pose_wait=0,
-        batch_size=config.batch_size,
+        # One image has augmented_passes x samples_per_image rows (3,072 at the cpu preset): a
+        # larger batch only draws them again, at its cost (docs/results.md, "A seed's batch").
+        batch_size=min(config.batch_size, len(cache.rows_of([image]))),
         refinement_lr=config.refinement_lr,
         seed=seed,
         desc=f"seed {inputs.frames[image].name}",
@@ -104,7 +105,7 @@ def map_seed(image: int, inputs: ReconstructionInput, cache: FeatureCache, confi
 def choose_seed(
     inputs: ReconstructionInput,
     cache: FeatureCache,
-    encoder: nn.Module,
+    encoded: EncodedImages,
     config: ReconstructConfig,
     ransac,
     device: torch.device,
@@ -114,7 +115,7 @@ def choose_seed(
     scoring = sorted(int(i) for i in rng.permutation(len(inputs))[: config.seed_scoring_images])
     best: Seed | None = None
     for number, image in enumerate(candidate_images(len(inputs), config.seed_candidates, config.seed)):
-        seed = _scored_seed(image, scoring, 1.0, config.seed * 1000 + number, inputs, cache, encoder, config,
+        seed = _scored_seed(image, scoring, 1.0, config.seed * 1000 + number, inputs, cache, encoded, config,
                             ransac, device)
         logger.info("seed candidate %s registers %.1f %% of %d images", inputs.frames[image].name, 100 * seed.rate,
                     len(scoring))
@@ -124,7 +125,7 @@ def choose_seed(
 
 
 def _scored_seed(image: int, scoring: list[int], focal_factor: float, training_seed: int,
-                 inputs: ReconstructionInput, cache: FeatureCache, encoder: nn.Module, config: ReconstructConfig,
+                 inputs: ReconstructionInput, cache: FeatureCache, encoded: EncodedImages, config: ReconstructConfig,
                  ransac, device: torch.device) -> Seed:
     """`image` mapped alone at `focal_factor` x the initial focal, and the scoring images registered at it.
 
@@ -132,7 +133,7 @@ def _scored_seed(image: int, scoring: list[int], focal_factor: float, training_s
     focal length (the same angle) was tried and ranked longer focal lengths ever higher past
     the truth (docs/results.md, "What the focal search can tell")."""
     head = map_seed(image, inputs, cache, config, device, training_seed, focal_factor)
-    registration = register_images(encoder, head, [inputs.frames[i] for i in scoring], focal_factor, ransac, device,
+    registration = register_images(encoded, head, [inputs.frames[i] for i in scoring], focal_factor, ransac,
                                    desc=f"score {inputs.frames[image].name} at focal x{focal_factor:g}")
     rate = float(np.mean(registration.inliers_n > config.registration_confidence))
     return Seed(image, head, registration, scoring, rate, focal_factor)
@@ -142,7 +143,7 @@ def search_focal(
     seed: Seed,
     inputs: ReconstructionInput,
     cache: FeatureCache,
-    encoder: nn.Module,
+    encoded: EncodedImages,
     config: ReconstructConfig,
     ransac,
     device: torch.device,
@@ -155,7 +156,7 @@ def search_focal(
         if factor == 1.0:
             continue  # the seed itself was mapped and scored there
         candidate = _scored_seed(seed.image, seed.scoring_images, factor, config.seed * 1000 + 50 + number, inputs,
-                                 cache, encoder, config, ransac, device)
+                                 cache, encoded, config, ransac, device)
         inliers = int(candidate.registration.inliers_n.sum())
         logger.info("focal %.1f px: %d inliers over the scoring images, %.1f %% registered",
                     inputs.frames[0].intrinsics.fx * factor, inliers, 100 * candidate.rate)
