@@ -88,6 +88,15 @@ def test_the_mapping_benchmarks_refuse_bad_options_before_writing_anything(scrip
     assert not out.exists()
 
 
+def test_the_reconstruction_stage_benchmark_times_both_ways_of_each_stage(data_dir):
+    table = _run("reconstruct_stages.py", "--scene", str(data_dir / "7scenes-redkitchen"), "--images", "4",
+                 "--rounds", "1", "--seed-iterations", "20")
+    rows = [line.split(" | ") for line in table.splitlines() if line.startswith("| seed") or line.startswith("| reg")]
+    assert [row[0] for row in rows] == ["| seed mapping, full batch", "| seed mapping, the image's rows",
+                                        "| registration, encoder on every image", "| registration, features kept"]
+    assert all(float(row[1]) > 0 for row in rows) and rows[0][2] != "-" and rows[2][2] == "- |"
+
+
 def test_the_reconstruction_benchmark_refuses_negative_colmap_threads_before_rendering(tmp_path):
     out = tmp_path / "out"
     done = subprocess.run([sys.executable, str(BENCHMARKS / "reconstruction.py"), "--synth", "textureless",

@@ -21,7 +21,7 @@ from scrpriors.localize.ransac import PoseEstimate, RansacConfig, estimate_pose
 from scrpriors.mapfile import load_map
 from scrpriors.nets.encoder import for_inference, load_encoder, load_recorded_encoder
 from scrpriors.nets.head import Head
-from scrpriors.nets.image_input import SHORT_SIDE, image_features
+from scrpriors.nets.image_input import image_features
 from scrpriors.output_paths import check_output_file
 from scrpriors.progress import track
 from scrpriors.runtime import inference_context, resolve_device
@@ -149,20 +149,6 @@ def head_coordinates(head: Head, features_1chw: torch.Tensor, global_d: torch.Te
         local_nc = features_1chw[0].flatten(1).T
         coords_n3 = head(local_nc, global_d.to(local_nc.device))
         return coords_n3.float().cpu().numpy()
-
-
-def predict_coordinates(
-    encoder: nn.Module,
-    head: Head,
-    rgb_hw3: np.ndarray,
-    intrinsics: Intrinsics,
-    device: torch.device,
-    short_side: int = SHORT_SIDE,
-) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
-    """Scene coordinates of an image as ACE predicts them: (N, 2) pixels, (N, 3) world
-    coordinates, and the intrinsics of the resized image those pixels refer to."""
-    features, pixels_n2, intrinsics = image_features(encoder, rgb_hw3, intrinsics, device, short_side)
-    return pixels_n2, head_coordinates(head, features), intrinsics
 
 
 def most_inliers(estimates: list[PoseEstimate]) -> PoseEstimate:

@@ -113,7 +113,7 @@ class EncodedImages:
     The encoder is frozen, so the seed candidates' scoring, every round's registration and the
     final one read the same features of an image; only the head and the focal length change.
     Keeping them saves the encoder's pass, about 60 % of an image's registration on a CPU
-    (docs/results.md, "Where `reconstruct`'s time goes")."""
+    (docs/results.md, "Where `reconstruct`'s time goes from ACE0's seed")."""
 
     def __init__(self, encoder: nn.Module, device: torch.device, memory_bytes: int = FEATURE_MEMORY_BYTES) -> None:
         self.encoder, self.device = encoder, device

@@ -89,8 +89,9 @@ def map_seed(image: int, inputs: ReconstructionInput, cache: FeatureCache, confi
         refine_poses=False,
         refine_focal=False,
         pose_wait=0,
-        # One image has augmented_passes x samples_per_image rows (3,072 at the cpu preset): a
-        # larger batch only draws them again, at its cost (docs/results.md, "A seed's batch").
+        # One image has augmented_passes x samples_per_image rows (3,072 at the cpu preset): a larger
+        # batch only draws them again, at its cost (docs/results.md, "Where `reconstruct`'s time goes
+        # from ACE0's seed").
         batch_size=min(config.batch_size, len(cache.rows_of([image]))),
         refinement_lr=config.refinement_lr,
         seed=seed,
