@@ -104,7 +104,7 @@ def with_focal_factor(intrinsics: Intrinsics, factor: float) -> Intrinsics:
 
 FEATURE_MEMORY_BYTES = 4 * 2**30
 """Memory kept for the images' encoder features between registrations; beyond it, the rest are
-recomputed each time (200 images at 640x480 take 1 GiB in bf16)."""
+recomputed each time (200 images at 640x480 take 0.9 GiB in bf16)."""
 
 
 class EncodedImages:
