@@ -32,7 +32,7 @@ from scrpriors.sfm import seeding
 from scrpriors.sfm.config import PRESETS, config_from_preset
 from scrpriors.sfm.features import build_feature_cache
 from scrpriors.sfm.inputs import prepare_input
-from scrpriors.sfm.reconstruct import _Reconstruction
+from scrpriors.sfm.reconstruct import registration_ransac
 from scrpriors.sfm.registration import EncodedImages, register_images
 
 
@@ -56,7 +56,7 @@ def main() -> None:
     encoder = for_inference(load_encoder(config.encoder)[0], device)
     cache = build_feature_cache(inputs, encoder, MappingConfig(), config.augmented_passes, config.samples_per_image,
                                 device, config.seed)
-    ransac = _Reconstruction(inputs, config, None, "ace", encoder, device, cache).ransac
+    ransac = registration_ransac(config)
     seconds: dict[str, list[float]] = {}
     rates: dict[str, list[float]] = {}
     kept = EncodedImages(encoder, device)

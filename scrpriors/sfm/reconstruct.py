@@ -148,6 +148,13 @@ def _depth_network(inputs: ReconstructionInput, config: ReconstructConfig, prior
     return None
 
 
+def registration_ransac(config: ReconstructConfig) -> RansacConfig:
+    """The solver every registration of a reconstruction runs."""
+    iterations = config.registration_iterations
+    first = min(iterations, RansacConfig().min_iterations)  # --registration-iterations may be below it
+    return RansacConfig(max_iterations=iterations, min_iterations=first, seed=config.seed)
+
+
 class _Reconstruction:
     """The pieces every stage uses: inputs, features, encoder, prior, solver."""
 
@@ -157,9 +164,7 @@ class _Reconstruction:
         self.device, self.cache = device, cache
         self.encoded = EncodedImages(encoder, device)
         self.refine_focal = (not inputs.focal_known) if config.refine_focal is None else config.refine_focal
-        iterations = config.registration_iterations
-        first = min(iterations, RansacConfig().min_iterations)  # --registration-iterations may be below it
-        self.ransac = RansacConfig(max_iterations=iterations, min_iterations=first, seed=config.seed)
+        self.ransac = registration_ransac(config)
 
     def register_all(self, head: Head, focal_factor: float, desc: str,
                      held: dict[int, np.ndarray] | None = None) -> Registration:
